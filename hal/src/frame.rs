@@ -1,0 +1,19 @@
+//! [`SensorFrame`]: what one controller step sees.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{CameraFrame, FbgSample, MotorState, Stamp};
+
+/// Everything the controller receives in one step. Sensors that produced nothing new since
+/// the last step are `None`; the motor state is always present.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SensorFrame {
+    /// The step's time (the runner's clock).
+    pub stamp: Stamp,
+    /// A new camera image, if one arrived.
+    pub camera: Option<CameraFrame>,
+    /// A new FBG sample, if one arrived.
+    pub fbg: Option<FbgSample>,
+    /// The motors' state read this step.
+    pub motors: MotorState,
+}

@@ -1,0 +1,318 @@
+//! Configuration of the twin: the scenario sections that `endotwin-sim` reads.
+//!
+//! Every struct here is plain serde data with `deny_unknown_fields` and documented SI-unit
+//! defaults, so a scenario file can leave out any field and `endotwin scenario defaults`
+//! can print every default back out.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// Which phantom the endoscope navigates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PhantomConfig {
+    /// One of the built-in phantoms of the paper's tasks.
+    Builtin {
+        /// `task1` (feature-less, gentle S-curve), `task2` (feature-less, tighter curves) or
+        /// `task3` (colonoscopy-training layout with haustral folds).
+        name: BuiltinPhantom,
+    },
+    /// A phantom generated from a centreline spline and a radius profile.
+    Generated(GeneratorConfig),
+    /// An external triangle mesh (OBJ or STL, ASCII or binary, in metres).
+    Mesh {
+        /// Path of the mesh, relative to the scenario file.
+        path: PathBuf,
+        /// Optional centreline CSV (`x,y,z` per line, metres, entry first); extracted from the
+        /// mesh when absent.
+        centreline: Option<PathBuf>,
+        /// Scale applied to the mesh's coordinates to get metres (e.g. 0.001 for millimetres).
+        #[serde(default = "one")]
+        scale: f64,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl Default for PhantomConfig {
+    fn default() -> Self {
+        PhantomConfig::Builtin { name: BuiltinPhantom::Task1 }
+    }
+}
+
+/// The built-in phantoms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BuiltinPhantom {
+    /// Task 1: feature-less phantom, diameter 50 mm, gentle planar S-curve.
+    Task1,
+    /// Task 2: feature-less phantom, diameter 50 mm, a different, tighter 3-D shape.
+    Task2,
+    /// Task 3: colonoscopy-training phantom laid out like a human colon, with folds.
+    Task3,
+}
+
+/// A generated tubular phantom.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeneratorConfig {
+    /// Centreline control points (metres, world frame), entry first. The entry is at the
+    /// first point and the tube starts along the direction to the second.
+    pub centreline: Vec<[f64; 3]>,
+    /// Nominal lumen radius, in metres.
+    pub radius_m: f64,
+    /// Optional radius profile: pairs (s_m, radius_m) along the centreline's arc length,
+    /// linearly interpolated; overrides `radius_m` where given.
+    pub radius_profile: Vec<[f64; 2]>,
+    /// Optional haustral folds (annular ridges).
+    pub folds: Option<FoldConfig>,
+    /// Whether the far end is closed by a cap (the caecum).
+    pub closed_end: bool,
+    /// Mesh resolution along the centreline, in metres per ring.
+    pub ring_spacing_m: f64,
+    /// Vertices per ring.
+    pub ring_vertices: u32,
+}
+
+impl Default for GeneratorConfig {
+    fn default() -> Self {
+        Self {
+            centreline: vec![[0.0, 0.0, 0.0], [0.0, 0.0, 0.4], [0.1, 0.0, 0.8], [0.1, 0.0, 1.2]],
+            radius_m: 0.025,
+            radius_profile: Vec::new(),
+            folds: None,
+            closed_end: true,
+            ring_spacing_m: 0.004,
+            ring_vertices: 48,
+        }
+    }
+}
+
+/// Haustral folds: annular ridges that narrow the lumen periodically.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FoldConfig {
+    /// Distance between folds along the centreline, in metres.
+    pub spacing_m: f64,
+    /// Radial height of a fold (how much it narrows the lumen), in metres.
+    pub height_m: f64,
+    /// Axial width of a fold, in metres.
+    pub width_m: f64,
+}
+
+impl Default for FoldConfig {
+    fn default() -> Self {
+        Self { spacing_m: 0.05, height_m: 0.006, width_m: 0.012 }
+    }
+}
+
+/// The endoscope's body: a discrete Cosserat rod of rigid links.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EndoscopeConfig {
+    /// Length of the distal active (bending) section, in metres.
+    pub active_length_m: f64,
+    /// Length of the passive shaft (sensed part), in metres.
+    pub passive_length_m: f64,
+    /// Outer diameter, in metres.
+    pub diameter_m: f64,
+    /// Bending stiffness EI of the passive shaft, in N m^2.
+    pub shaft_bending_stiffness_nm2: f64,
+    /// Bending stiffness EI of the active section, in N m^2.
+    pub active_bending_stiffness_nm2: f64,
+    /// Torsional stiffness GJ, in N m^2.
+    pub torsional_stiffness_nm2: f64,
+    /// Mass per unit length, in kg/m.
+    pub linear_density_kg_per_m: f64,
+    /// Number of rigid links over the whole length.
+    pub links: u32,
+    /// Joint damping as a fraction of critical damping of one joint (dimensionless).
+    pub damping_ratio: f64,
+    /// Length of shaft already inserted past the entry at t = 0, in metres.
+    pub initial_insertion_m: f64,
+}
+
+impl Default for EndoscopeConfig {
+    fn default() -> Self {
+        Self {
+            active_length_m: 0.12,
+            passive_length_m: 0.88,
+            diameter_m: 0.013,
+            shaft_bending_stiffness_nm2: 0.2,
+            active_bending_stiffness_nm2: 0.02,
+            torsional_stiffness_nm2: 0.15,
+            linear_density_kg_per_m: 0.25,
+            links: 50,
+            damping_ratio: 0.7,
+            initial_insertion_m: 0.15,
+        }
+    }
+}
+
+/// The tendon drive of the active section (q1, q2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TendonConfig {
+    /// Radius of the motor pulley, in metres: tendon displacement = pulley radius x q.
+    pub pulley_radius_m: f64,
+    /// Tendon offset from the neutral axis in the active section, in metres.
+    pub tendon_offset_m: f64,
+    /// Slack (backlash) of each tendon pair, in metres of tendon travel.
+    pub slack_m: f64,
+    /// Friction hysteresis: half-width of the dead band in tendon travel, in metres.
+    pub hysteresis_m: f64,
+}
+
+impl Default for TendonConfig {
+    fn default() -> Self {
+        Self { pulley_radius_m: 0.01, tendon_offset_m: 0.005, slack_m: 0.0003, hysteresis_m: 0.0002 }
+    }
+}
+
+/// The dual-wheel friction insertion drive (q3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WheelConfig {
+    /// Wheel radius, in metres.
+    pub radius_m: f64,
+    /// Normal (squeeze) force of the wheels on the shaft, in newtons.
+    pub normal_force_n: f64,
+    /// Coulomb friction coefficient between wheels and shaft (dimensionless).
+    pub friction_coefficient: f64,
+}
+
+impl Default for WheelConfig {
+    fn default() -> Self {
+        Self { radius_m: 0.02, normal_force_n: 10.0, friction_coefficient: 0.5 }
+    }
+}
+
+/// Physics integration and contact.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhysicsConfig {
+    /// Physics time step, in seconds (the control period is divided into whole steps).
+    pub dt_s: f64,
+    /// Gravity vector in the world frame, in m/s^2.
+    pub gravity_m_s2: [f64; 3],
+    /// Coulomb friction coefficient between the endoscope and the phantom wall.
+    pub wall_friction: f64,
+    /// Solver iterations per step.
+    pub solver_iterations: u32,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 4 }
+    }
+}
+
+/// The endoscope camera at the tip.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Field of view across the image width, in degrees (equidistant fisheye).
+    pub fov_deg: f64,
+    /// Fisheye distortion coefficients k1..k4.
+    pub distortion: [f64; 4],
+    /// Frame rate, in frames per second (also the controller's rate).
+    pub fps: f64,
+    /// Standard deviation of additive sensor noise, in 8-bit grey levels (0 = none).
+    pub noise_std: f64,
+    /// Render adapter override: `auto`, `gl`, `vulkan`; the `ENDOTWIN_ADAPTER` environment
+    /// variable takes precedence.
+    pub adapter: String,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self { width: 128, height: 128, fov_deg: 140.0, distortion: [0.0; 4], fps: 30.0, noise_std: 1.0, adapter: "auto".into() }
+    }
+}
+
+/// Lights at the tip, beside the lens.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LightConfig {
+    /// Number of light guides around the lens.
+    pub count: u32,
+    /// Distance of each light from the lens centre, in metres.
+    pub offset_m: f64,
+    /// Radiant intensity scale (dimensionless; 1 gives a well-exposed wall at 20 mm).
+    pub intensity: f64,
+    /// Specular weight for wet mucosa (0 = matte).
+    pub specular: f64,
+    /// Specular exponent (shininess).
+    pub shininess: f64,
+    /// Vignetting strength (0 = none, 1 = dark corners).
+    pub vignetting: f64,
+}
+
+impl Default for LightConfig {
+    fn default() -> Self {
+        Self { count: 2, offset_m: 0.004, intensity: 1.0, specular: 0.3, shininess: 40.0, vignetting: 0.3 }
+    }
+}
+
+/// Surface appearance of the phantom.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Material {
+    /// Plain pinkish silicone (Tasks 1 and 2).
+    Silicone,
+    /// Mucosa with a procedural texture of vessels and folds (Task 3).
+    Mucosa,
+}
+
+/// The multi-core FBG shape-sensing fibre.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FibreConfig {
+    /// Number of outer cores (3 or 6) around the central core.
+    pub outer_cores: u32,
+    /// Radius of the outer cores from the fibre axis, in metres.
+    pub core_radius_m: f64,
+    /// Helical spin of the outer cores, in turns per metre (0 = straight cores).
+    pub spin_turns_per_m: f64,
+    /// Grating spacing along the fibre, in metres.
+    pub grating_spacing_m: f64,
+    /// Base Bragg wavelength of the first grating, in nanometres.
+    pub base_wavelength_nm: f64,
+    /// Effective photo-elastic coefficient p_e.
+    pub photoelastic: f64,
+    /// Thermal coefficient alpha + xi, per kelvin.
+    pub thermal_per_k: f64,
+    /// White wavelength noise (standard deviation), in picometres.
+    pub noise_pm: f64,
+    /// Common-mode temperature drift rate, in kelvin per second.
+    pub temperature_drift_k_per_s: f64,
+    /// Indices of gratings that never report a peak.
+    pub dropped_gratings: Vec<usize>,
+    /// Interrogator sample rate, in hertz.
+    pub rate_hz: f64,
+}
+
+impl Default for FibreConfig {
+    fn default() -> Self {
+        Self {
+            outer_cores: 3,
+            core_radius_m: 35e-6,
+            spin_turns_per_m: 50.0,
+            grating_spacing_m: 0.01,
+            base_wavelength_nm: 1530.0,
+            photoelastic: 0.22,
+            thermal_per_k: 6.7e-6,
+            noise_pm: 1.0,
+            temperature_drift_k_per_s: 0.0,
+            dropped_gratings: Vec::new(),
+            rate_hz: 100.0,
+        }
+    }
+}

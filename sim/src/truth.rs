@@ -1,0 +1,63 @@
+//! Ground truth of the twin. Sim-only: these types never reach the controller.
+//!
+//! (Interface types; filled by the rod model under issue 3.)
+
+use nalgebra::Isometry3;
+
+/// The rod's strain at one node (a joint between two links).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RodStrain {
+    /// Arc length of the node from the proximal end of the sensed length, in metres.
+    pub s_m: f64,
+    /// Bending curvature vector about the material directors (d1, d2), in 1/m.
+    pub kappa: [f64; 2],
+    /// Torsion (twist rate about the tangent d3), in rad/m.
+    pub tau: f64,
+    /// Axial strain (dimensionless).
+    pub axial: f64,
+}
+
+/// One contact between a link and the phantom wall.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Contact {
+    /// Index of the link.
+    pub link: usize,
+    /// Contact point, world frame, in metres.
+    pub point_m: [f64; 3],
+    /// Normal force magnitude, in newtons.
+    pub normal_force_n: f64,
+    /// Penetration depth (positive = overlapping), in metres.
+    pub penetration_m: f64,
+}
+
+/// Everything the twin knows about the endoscope at one instant.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ScopeTruth {
+    /// Simulated time, in nanoseconds.
+    pub t_ns: u64,
+    /// Pose (world from link) of each link, proximal first. Link frames: z along the rod's
+    /// tangent (towards the tip), x and y the material directors d1, d2.
+    pub links: Vec<Isometry3<f64>>,
+    /// World-from-camera pose of the tip camera (OpenCV frame: z forward, x right, y down).
+    pub camera: Isometry3<f64>,
+    /// Pose of the fibre's proximal end (s = 0): the known base frame of the reconstruction.
+    pub base: Isometry3<f64>,
+    /// Strain at each joint, proximal first.
+    pub strain: Vec<RodStrain>,
+    /// Rod centreline positions (world frame) at each joint, proximal first.
+    pub joint_points_m: Vec<[f64; 3]>,
+    /// Bending elastic energy E_b = sum 1/2 EI |kappa|^2 ds, in J.
+    pub bending_energy_j: f64,
+    /// Torsion elastic energy E_t = sum 1/2 GJ tau^2 ds, in J.
+    pub torsion_energy_j: f64,
+    /// Current wall contacts.
+    pub contacts: Vec<Contact>,
+    /// Largest current penetration into the wall, in metres.
+    pub max_penetration_m: f64,
+    /// True insertion of the shaft past the entry, in metres.
+    pub insertion_m: f64,
+    /// Arc length along the phantom's centreline reached by the tip, in metres.
+    pub progress_m: f64,
+    /// Motor positions [q1 rad, q2 rad, q3 m] as the encoders read them.
+    pub q: [f64; 3],
+}
