@@ -1,0 +1,548 @@
+//! Typed scenarios: one TOML file describes a whole experiment (phantom, endoscope, sensors,
+//! motors, controller, goal, seed), after Drake's `hardware_sim` scenarios.
+//!
+//! Every section has documented defaults, unknown fields are rejected, and
+//! [`Scenario::load`] reports one error naming the file, the line and the field.
+//! [`Scenario::defaults_toml`] writes every default back out, commented.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use endotwin_controller::NavigatorParams;
+use endotwin_hal::MotorLimits;
+use endotwin_sim::config::{
+    CameraConfig, EndoscopeConfig, FibreConfig, LightConfig, PhantomConfig, PhysicsConfig, TendonConfig, WheelConfig,
+};
+use serde::{Deserialize, Serialize};
+
+/// Where the controller's depth comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthSource {
+    /// The VDEN network through ONNX Runtime (what the robot uses).
+    Vden,
+    /// The renderer's true depth (sim-only, for fast tests). Named `oracle` in every output.
+    Oracle,
+}
+
+/// Depth estimation settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DepthConfig {
+    /// `vden` or `oracle`.
+    pub source: DepthSource,
+    /// Path of the ONNX model (relative to the repository root or absolute).
+    pub model: PathBuf,
+    /// ONNX Runtime intra-op threads.
+    pub threads: u32,
+}
+
+impl Default for DepthConfig {
+    fn default() -> Self {
+        Self { source: DepthSource::Oracle, model: PathBuf::from("assets/vden-small.onnx"), threads: 1 }
+    }
+}
+
+/// When a run has succeeded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GoalConfig {
+    /// Arc length along the phantom's centreline the tip must reach, in metres. When absent,
+    /// the phantom's own goal (its far end, or the caecum in Task 3).
+    pub progress_m: Option<f64>,
+    /// Time limit of the run in simulated seconds.
+    pub time_limit_s: f64,
+}
+
+impl Default for GoalConfig {
+    fn default() -> Self {
+        Self { progress_m: None, time_limit_s: 600.0 }
+    }
+}
+
+/// Limits the safety supervisor enforces; breaking one ends the run as a failure.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Largest admissible wall contact force on any link (twin only), in newtons.
+    pub max_contact_force_n: f64,
+    /// Largest admissible penetration into the wall (twin only), in metres.
+    pub max_penetration_m: f64,
+    /// Largest admissible total elastic energy, in joules.
+    pub max_elastic_energy_j: f64,
+    /// Seconds without a lumen after which the run stops safely.
+    pub lost_lumen_timeout_s: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self { max_contact_force_n: 5.0, max_penetration_m: 0.002, max_elastic_energy_j: 0.5, lost_lumen_timeout_s: 10.0 }
+    }
+}
+
+/// Default motor limits: deflection pulleys +-2.5 rad at 1.5 rad/s; insertion 0..1.5 m at 30 mm/s.
+pub fn default_motor_limits() -> MotorLimits {
+    MotorLimits { position_min: [-2.5, -2.5, 0.0], position_max: [2.5, 2.5, 1.5], velocity_max: [1.5, 1.5, 0.03] }
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Scenario {
+    /// A short name for outputs.
+    pub name: String,
+    /// Seed of the scenario's one random generator (every random draw derives from it).
+    pub seed: u64,
+    /// Success criterion and time limit.
+    pub goal: GoalConfig,
+    /// Safety supervisor limits.
+    pub safety: SafetyConfig,
+    /// The phantom.
+    pub phantom: PhantomConfig,
+    /// The endoscope's body.
+    pub endoscope: EndoscopeConfig,
+    /// The tendon drive (q1, q2).
+    pub tendons: TendonConfig,
+    /// The friction-wheel insertion drive (q3).
+    pub wheels: WheelConfig,
+    /// Physics integration and contact.
+    pub physics: PhysicsConfig,
+    /// The tip camera (its `fps` is the control rate).
+    pub camera: CameraConfig,
+    /// The tip lights.
+    pub lights: LightConfig,
+    /// The FBG fibre.
+    pub fbg: FibreConfig,
+    /// Motor position and speed limits.
+    pub motors: MotorLimits,
+    /// Controller parameters (the paper's defaults).
+    pub controller: NavigatorParams,
+    /// Depth source.
+    pub depth: DepthConfig,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            name: "task1".into(),
+            seed: 1,
+            goal: GoalConfig::default(),
+            safety: SafetyConfig::default(),
+            phantom: PhantomConfig::default(),
+            endoscope: EndoscopeConfig::default(),
+            tendons: TendonConfig::default(),
+            wheels: WheelConfig::default(),
+            physics: PhysicsConfig::default(),
+            camera: CameraConfig::default(),
+            lights: LightConfig::default(),
+            fbg: FibreConfig::default(),
+            motors: default_motor_limits(),
+            controller: NavigatorParams::default(),
+            depth: DepthConfig::default(),
+        }
+    }
+}
+
+/// One clear scenario error: the file, the line (when known), the field, and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    /// The scenario file.
+    pub file: PathBuf,
+    /// 1-based line, when known.
+    pub line: Option<usize>,
+    /// Dotted field path (`camera.fps`), when known.
+    pub field: Option<String>,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(l) = self.line {
+            write!(f, ":{l}")?;
+        }
+        if let Some(field) = &self.field {
+            write!(f, ": field `{field}`")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// 1-based line of a byte offset.
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
+}
+
+/// Best-effort line of a dotted field path: the line of `key =` inside the `[table]` header
+/// that holds it (or of the table header itself).
+fn line_of_field(text: &str, field: &str) -> Option<usize> {
+    let (table, key) = match field.rsplit_once('.') {
+        Some((t, k)) => (t, k),
+        None => ("", field),
+    };
+    let mut current = String::new();
+    let mut table_line = None;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(h) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            current = h.trim_matches(|c| c == '[' || c == ']').trim().to_string();
+            if current == table {
+                table_line = Some(i + 1);
+            }
+            continue;
+        }
+        if current == table {
+            if let Some((k, _)) = line.split_once('=') {
+                if k.trim() == key {
+                    return Some(i + 1);
+                }
+            }
+        }
+    }
+    table_line
+}
+
+impl Scenario {
+    /// Parses a scenario from TOML text. `file` is used in messages and to resolve relative
+    /// paths; semantic checks (ranges, files that must exist) run too.
+    pub fn from_toml(text: &str, file: &Path) -> Result<Self, ScenarioError> {
+        let err = |line, field: Option<String>, message: String| ScenarioError { file: file.to_path_buf(), line, field, message };
+        let de = toml::de::Deserializer::parse(text)
+            .map_err(|e| err(e.span().map(|s| line_of(text, s.start)), None, e.message().trim().to_string()))?;
+        let scenario: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.inner();
+            let field = (path != "." && !path.is_empty()).then_some(path);
+            let line = inner.span().map(|s| line_of(text, s.start)).or_else(|| field.as_deref().and_then(|f| line_of_field(text, f)));
+            err(line, field, inner.message().trim().to_string())
+        })?;
+        scenario.check(file).map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
+        Ok(scenario)
+    }
+
+    /// Reads and parses a scenario file.
+    pub fn load(file: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(file).map_err(|e| ScenarioError {
+            file: file.to_path_buf(),
+            line: None,
+            field: None,
+            message: format!("cannot read the scenario: {e}"),
+        })?;
+        Self::from_toml(&text, file)
+    }
+
+    /// The folder relative paths in this scenario are resolved against.
+    pub fn base_dir(file: &Path) -> PathBuf {
+        file.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
+    }
+
+    /// Semantic checks: returns the failing field and the reason.
+    fn check(&self, file: &Path) -> Result<(), (String, String)> {
+        let f = |field: &str, msg: String| Err((field.to_string(), msg));
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(self.goal.time_limit_s) {
+            return f("goal.time_limit_s", format!("must be positive, got {}", self.goal.time_limit_s));
+        }
+        if let Some(p) = self.goal.progress_m {
+            if !positive(p) {
+                return f("goal.progress_m", format!("must be positive, got {p}"));
+            }
+        }
+        if let PhantomConfig::Mesh { path, centreline, scale } = &self.phantom {
+            let base = Self::base_dir(file);
+            let p = base.join(path);
+            if !p.is_file() {
+                return f("phantom.path", format!("mesh file {} does not exist", p.display()));
+            }
+            if let Some(c) = centreline {
+                let c = base.join(c);
+                if !c.is_file() {
+                    return f("phantom.centreline", format!("centreline file {} does not exist", c.display()));
+                }
+            }
+            if !positive(*scale) {
+                return f("phantom.scale", format!("must be positive, got {scale}"));
+            }
+        }
+        let e = &self.endoscope;
+        for (name, v) in [
+            ("endoscope.active_length_m", e.active_length_m),
+            ("endoscope.passive_length_m", e.passive_length_m),
+            ("endoscope.diameter_m", e.diameter_m),
+            ("endoscope.shaft_bending_stiffness_nm2", e.shaft_bending_stiffness_nm2),
+            ("endoscope.active_bending_stiffness_nm2", e.active_bending_stiffness_nm2),
+            ("endoscope.torsional_stiffness_nm2", e.torsional_stiffness_nm2),
+            ("endoscope.linear_density_kg_per_m", e.linear_density_kg_per_m),
+            ("physics.dt_s", self.physics.dt_s),
+            ("camera.fps", self.camera.fps),
+            ("camera.fov_deg", self.camera.fov_deg),
+            ("fbg.grating_spacing_m", self.fbg.grating_spacing_m),
+            ("fbg.core_radius_m", self.fbg.core_radius_m),
+            ("fbg.rate_hz", self.fbg.rate_hz),
+            ("wheels.radius_m", self.wheels.radius_m),
+            ("tendons.pulley_radius_m", self.tendons.pulley_radius_m),
+        ] {
+            if !positive(v) {
+                return f(name, format!("must be positive and finite, got {v}"));
+            }
+        }
+        if e.links < 4 {
+            return f("endoscope.links", format!("need at least 4 links, got {}", e.links));
+        }
+        if !(self.camera.width >= 16 && self.camera.height >= 16) {
+            return f("camera.width", "camera images must be at least 16 x 16".into());
+        }
+        if !(self.camera.fov_deg < 200.0) {
+            return f("camera.fov_deg", "the equidistant fisheye supports up to 200 degrees".into());
+        }
+        if !(self.fbg.outer_cores == 3 || self.fbg.outer_cores == 6) {
+            return f("fbg.outer_cores", format!("must be 3 or 6, got {}", self.fbg.outer_cores));
+        }
+        if !(self.fbg.noise_pm >= 0.0) {
+            return f("fbg.noise_pm", "must be non-negative".into());
+        }
+        let period = 1.0 / self.camera.fps;
+        let steps = period / self.physics.dt_s;
+        if steps < 1.0 {
+            return f("physics.dt_s", format!("must not exceed the control period 1/camera.fps = {period} s"));
+        }
+        for i in 0..3 {
+            let m = &self.motors;
+            if !(m.position_min[i] < m.position_max[i]) {
+                return f("motors.position_min", format!("axis {}: position_min must be below position_max", i + 1));
+            }
+            if !positive(m.velocity_max[i]) {
+                return f("motors.velocity_max", format!("axis {}: must be positive", i + 1));
+            }
+        }
+        for (name, v) in [
+            ("safety.max_contact_force_n", self.safety.max_contact_force_n),
+            ("safety.max_penetration_m", self.safety.max_penetration_m),
+            ("safety.max_elastic_energy_j", self.safety.max_elastic_energy_j),
+            ("safety.lost_lumen_timeout_s", self.safety.lost_lumen_timeout_s),
+        ] {
+            if !positive(v) {
+                return f(name, format!("must be positive, got {v}"));
+            }
+        }
+        self.controller.validate().map_err(|m| {
+            let field = m.split_whitespace().next().unwrap_or("controller").trim_end_matches(':').to_string();
+            (field, m)
+        })
+    }
+
+    /// The control period in integer nanoseconds (1 / camera.fps).
+    pub fn control_period_ns(&self) -> u64 {
+        endotwin_hal::Stamp::ns_from_seconds(1.0 / self.camera.fps)
+    }
+
+    /// Physics steps per control period (the period is divided into whole steps).
+    pub fn physics_substeps(&self) -> u32 {
+        ((1.0 / self.camera.fps) / self.physics.dt_s).round().max(1.0) as u32
+    }
+
+    /// The scenario as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a scenario always serialises")
+    }
+
+    /// Every default, as a commented TOML file that [`Scenario::from_toml`] accepts.
+    pub fn defaults_toml() -> String {
+        let plain = Scenario::default().to_toml();
+        let mut out = String::from(
+            "# endotwin scenario: every field with its default.\n\
+             # Units are SI (m, rad, s, N, J) unless the name says otherwise.\n\
+             # Any field may be left out; unknown fields are an error.\n",
+        );
+        let mut table = String::new();
+        for line in plain.lines() {
+            let t = line.trim();
+            if let Some(h) = t.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                table = h.to_string();
+                out.push('\n');
+                if let Some(doc) = field_doc(&table) {
+                    out.push_str(&format!("# {doc}\n"));
+                }
+                out.push_str(line);
+                out.push('\n');
+                continue;
+            }
+            if let Some((k, _)) = t.split_once('=') {
+                let key = k.trim();
+                let path = if table.is_empty() { key.to_string() } else { format!("{table}.{key}") };
+                if let Some(doc) = field_doc(&path) {
+                    out.push_str(&format!("# {doc}\n"));
+                }
+                if path == "goal.time_limit_s" {
+                    out.push_str("# Arc length (m) along the centreline to reach; default: the phantom's own goal.\n# progress_m = 1.0\n");
+                }
+            }
+            out.push_str(line);
+            out.push('\n');
+        }
+        out
+    }
+}
+
+/// Comments for `scenario defaults` (one line per field; a test checks every field has one).
+pub fn field_doc(path: &str) -> Option<&'static str> {
+    Some(match path {
+        "name" => "A short name for outputs.",
+        "seed" => "Seed of the scenario's one random generator (PCG64; all draws derive from it).",
+        "goal" => "Success criterion and time limit.",
+        "goal.time_limit_s" => "Time limit, simulated seconds.",
+        "safety" => "Safety supervisor limits; breaking one ends the run as a failure.",
+        "safety.max_contact_force_n" => "Largest wall contact force on any link (twin only), N.",
+        "safety.max_penetration_m" => "Largest penetration into the wall (twin only), m.",
+        "safety.max_elastic_energy_j" => "Largest total elastic energy, J.",
+        "safety.lost_lumen_timeout_s" => "Seconds without a lumen after which the run stops safely.",
+        "phantom" => "The phantom: kind = builtin (name = task1|task2|task3), generated, or mesh (path, centreline, scale).",
+        "phantom.kind" => "builtin, generated or mesh.",
+        "phantom.name" => "Built-in phantom: task1, task2 or task3.",
+        "endoscope" => "The endoscope: a discrete Cosserat rod of rigid links.",
+        "endoscope.active_length_m" => "Distal active (bending) section length, m.",
+        "endoscope.passive_length_m" => "Passive shaft length (sensed), m.",
+        "endoscope.diameter_m" => "Outer diameter, m.",
+        "endoscope.shaft_bending_stiffness_nm2" => "Bending stiffness EI of the shaft, N m^2.",
+        "endoscope.active_bending_stiffness_nm2" => "Bending stiffness EI of the active section, N m^2.",
+        "endoscope.torsional_stiffness_nm2" => "Torsional stiffness GJ, N m^2.",
+        "endoscope.linear_density_kg_per_m" => "Mass per unit length, kg/m.",
+        "endoscope.links" => "Number of rigid links.",
+        "endoscope.damping_ratio" => "Joint damping, fraction of critical.",
+        "endoscope.initial_insertion_m" => "Shaft already inserted at t = 0, m.",
+        "tendons" => "Tendon drive of the active section (q1 up/down, q2 left/right).",
+        "tendons.pulley_radius_m" => "Motor pulley radius: tendon travel = radius x q, m.",
+        "tendons.tendon_offset_m" => "Tendon offset from the neutral axis, m.",
+        "tendons.slack_m" => "Tendon slack (backlash), m of tendon travel.",
+        "tendons.hysteresis_m" => "Friction hysteresis half-width, m of tendon travel.",
+        "wheels" => "Dual-wheel friction insertion drive (q3).",
+        "wheels.radius_m" => "Wheel radius, m.",
+        "wheels.normal_force_n" => "Squeeze force of the wheels on the shaft, N.",
+        "wheels.friction_coefficient" => "Wheel-shaft Coulomb friction coefficient.",
+        "physics" => "Physics integration and contact.",
+        "physics.dt_s" => "Physics time step, s (the control period is split into whole steps).",
+        "physics.gravity_m_s2" => "Gravity, world frame, m/s^2.",
+        "physics.wall_friction" => "Endoscope-wall Coulomb friction coefficient.",
+        "physics.solver_iterations" => "Solver iterations per step.",
+        "camera" => "The tip camera (equidistant fisheye); its fps is the control rate.",
+        "camera.width" => "Image width, pixels.",
+        "camera.height" => "Image height, pixels.",
+        "camera.fov_deg" => "Field of view across the width, degrees.",
+        "camera.distortion" => "Fisheye distortion k1..k4.",
+        "camera.fps" => "Frame rate = control rate, Hz.",
+        "camera.noise_std" => "Sensor noise standard deviation, 8-bit grey levels.",
+        "camera.adapter" => "Render adapter: auto, gl or vulkan (env ENDOTWIN_ADAPTER overrides).",
+        "lights" => "Light guides at the tip beside the lens.",
+        "lights.count" => "Number of lights.",
+        "lights.offset_m" => "Distance of each light from the lens centre, m.",
+        "lights.intensity" => "Intensity scale (1 exposes a wall at 20 mm well).",
+        "lights.specular" => "Specular weight (wet mucosa).",
+        "lights.shininess" => "Specular exponent.",
+        "lights.vignetting" => "Vignetting strength, 0..1.",
+        "fbg" => "The multi-core FBG shape-sensing fibre.",
+        "fbg.outer_cores" => "Outer cores around the central core: 3 or 6.",
+        "fbg.core_radius_m" => "Outer core radius from the fibre axis, m.",
+        "fbg.spin_turns_per_m" => "Helical spin of the outer cores, turns/m (0 = straight).",
+        "fbg.grating_spacing_m" => "Grating spacing, m.",
+        "fbg.base_wavelength_nm" => "Base Bragg wavelength, nm.",
+        "fbg.photoelastic" => "Effective photo-elastic coefficient p_e.",
+        "fbg.thermal_per_k" => "Thermal coefficient alpha + xi, 1/K.",
+        "fbg.noise_pm" => "White wavelength noise (std), pm.",
+        "fbg.temperature_drift_k_per_s" => "Common-mode temperature drift, K/s.",
+        "fbg.dropped_gratings" => "Indices of gratings that never report a peak.",
+        "fbg.rate_hz" => "Interrogator sample rate, Hz.",
+        "motors" => "Motor limits for q = [q1 rad, q2 rad, q3 m].",
+        "motors.position_min" => "Lower position limits [rad, rad, m].",
+        "motors.position_max" => "Upper position limits [rad, rad, m].",
+        "motors.velocity_max" => "Speed limits [rad/s, rad/s, m/s].",
+        "controller" => "Controller parameters (paper section IV.A defaults).",
+        "controller.method" => "planning (full MPC) or no-planning (vision only).",
+        "controller.mu_e" => "mu_e, tracking-error weight in the adaptation law (eq. adaptive).",
+        "controller.mu_y" => "mu_y, image-flow-error weight in the adaptation law (eq. adaptive).",
+        "controller.gamma_w_inv" => "Diagonal of Gamma_W^-1, adaptation gain (eq. adaptive).",
+        "controller.neurons" => "xi, RBF neurons per network.",
+        "controller.mu_c" => "mu_c, gain of the velocity law qdot = -mu_c J^+ e.",
+        "controller.horizon" => "Phi, MPC horizon.",
+        "controller.eta_scale" => "eta_k = eta_scale / 2^k.",
+        "controller.lambda_scale" => "lambda_k = lambda_scale / 2^(k+1).",
+        "controller.insertion" => "Insertion policy shared by both methods.",
+        "controller.insertion.max_speed_m_s" => "Insertion speed when centred, m/s.",
+        "controller.insertion.centred_error" => "Normalised error below which insertion runs at full speed.",
+        "controller.insertion.stop_error" => "Normalised error above which insertion stops.",
+        "controller.roi" => "Region of interest (deepest 5 % of pixels, largest 8-connected component).",
+        "controller.roi.deep_fraction" => "Fraction of pixels in the deep set.",
+        "controller.roi.min_contrast" => "Minimum relative depth contrast for a lumen to count as found.",
+        "controller.roi.smoothing" => "Low-pass gain of the feature y.",
+        "controller.roi.jump_fraction" => "Jumps longer than this fraction of the width need confirmation.",
+        "controller.roi.jump_confirm_frames" => "Frames a jump must persist.",
+        "controller.roi.desired" => "Desired point p_d as fractions of (width, height).",
+        "depth" => "Depth source for the controller.",
+        "depth.source" => "vden (network) or oracle (renderer truth, sim-only; named oracle in outputs).",
+        "depth.model" => "ONNX model path.",
+        "depth.threads" => "ONNX Runtime threads.",
+        _ => return None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_and_are_fully_commented() {
+        let text = Scenario::defaults_toml();
+        let s = Scenario::from_toml(&text, Path::new("defaults.toml")).unwrap();
+        assert_eq!(s, Scenario::default());
+        let mut table = String::new();
+        for line in Scenario::default().to_toml().lines() {
+            let t = line.trim();
+            if let Some(h) = t.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                table = h.to_string();
+                assert!(field_doc(&table).is_some(), "table `{table}` has no comment");
+            } else if let Some((k, _)) = t.split_once('=') {
+                let path = if table.is_empty() { k.trim().to_string() } else { format!("{table}.{}", k.trim()) };
+                assert!(field_doc(&path).is_some(), "field `{path}` has no comment");
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_field_names_file_line_and_field() {
+        let text = "name = \"x\"\n[camera]\nwidth = 64\nfsp = 30\n";
+        let e = Scenario::from_toml(text, Path::new("bad.toml")).unwrap_err();
+        assert_eq!(e.line, Some(4), "{e}");
+        assert!(e.to_string().contains("bad.toml:4"), "{e}");
+        assert!(e.message.contains("fsp"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_names_field() {
+        let text = "[camera]\nwidth = \"wide\"\n";
+        let e = Scenario::from_toml(text, Path::new("bad.toml")).unwrap_err();
+        assert_eq!(e.line, Some(2), "{e}");
+        assert_eq!(e.field.as_deref(), Some("camera.width"), "{e}");
+    }
+
+    #[test]
+    fn missing_mesh_names_field() {
+        let text = "[phantom]\nkind = \"mesh\"\npath = \"nowhere.obj\"\n";
+        let e = Scenario::from_toml(text, Path::new("scenarios/bad.toml")).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("phantom.path"), "{e}");
+        assert_eq!(e.line, Some(3), "{e}");
+        assert!(e.message.contains("nowhere.obj"), "{e}");
+    }
+
+    #[test]
+    fn range_errors_name_field() {
+        let e = Scenario::from_toml("[camera]\nfps = -3\n", Path::new("s.toml")).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("camera.fps"));
+        assert_eq!(e.line, Some(2));
+        let e = Scenario::from_toml("[controller]\nmu_e = 0.0\n", Path::new("s.toml")).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("controller.mu_e"), "{e}");
+        let e = Scenario::from_toml("seed = 1\nseed = 2\n", Path::new("s.toml")).unwrap_err();
+        assert_eq!(e.line, Some(2), "{e}");
+    }
+}

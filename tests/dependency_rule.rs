@@ -1,0 +1,43 @@
+//! The dependency rule of DESIGN.md: the controller runs on the robot, so its dependency tree
+//! contains no simulator, physics, renderer or viewer crate.
+
+use std::process::Command;
+
+fn tree(package: &str) -> String {
+    let cargo = env!("CARGO");
+    let out = Command::new(cargo)
+        .args(["tree", "--offline", "-p", package, "-e", "normal,build", "--prefix", "none", "--format", "{p}"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo tree runs");
+    assert!(out.status.success(), "cargo tree -p {package} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+fn crate_names(tree: &str) -> Vec<String> {
+    tree.lines().filter_map(|l| l.split_whitespace().next()).map(str::to_string).collect()
+}
+
+#[test]
+fn controller_has_no_sim_or_viewer_dependency() {
+    let names = crate_names(&tree("endotwin-controller"));
+    assert!(names.iter().any(|n| n == "nalgebra"), "sanity: the tree lists nalgebra: {names:?}");
+    for forbidden in ["endotwin-sim", "rapier3d", "parry3d", "wgpu", "rerun", "re_sdk"] {
+        assert!(!names.iter().any(|n| n == forbidden), "endotwin-controller depends on {forbidden}");
+    }
+}
+
+#[test]
+fn hal_has_no_simulator_or_viewer_dependency() {
+    let names = crate_names(&tree("endotwin-hal"));
+    for forbidden in ["endotwin-sim", "endotwin-controller", "rapier3d", "parry3d", "wgpu", "rerun", "nalgebra"] {
+        assert!(!names.iter().any(|n| n == forbidden), "endotwin-hal depends on {forbidden}");
+    }
+}
+
+#[test]
+fn the_check_would_catch_a_violation() {
+    // The same check on the sim crate must find rapier3d, or the test above proves nothing.
+    let names = crate_names(&tree("endotwin-sim"));
+    assert!(names.iter().any(|n| n == "rapier3d"));
+}
