@@ -155,3 +155,138 @@ fn run_inner<P: Plant>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use endotwin_controller::depth::DepthKind;
+    use endotwin_controller::{DepthError, DepthEstimator, DepthMap, NavigatorParams};
+    use endotwin_hal::{CameraFrame, CameraIntrinsics, FbgSample, MotorState};
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("mock")]
+    struct MockError;
+    impl DeviceError for MockError {
+        fn kind(&self) -> ErrorKind {
+            ErrorKind::Other
+        }
+        fn device(&self) -> &str {
+            "mock"
+        }
+    }
+
+    /// A test plant: the lumen sits at a pixel that moves opposite to q (a linear image
+    /// Jacobian), motors integrate the commanded velocity exactly.
+    struct MockPlant {
+        t_ns: u64,
+        q: [f64; 3],
+        v: [f64; 3],
+        halted: bool,
+        commands: Vec<[f64; 3]>,
+    }
+
+    impl Camera for MockPlant {
+        type Error = MockError;
+        fn grab(&mut self, now: Stamp) -> Result<Option<CameraFrame>, MockError> {
+            let (w, h) = (32u32, 32u32);
+            // Lumen position in pixels: starts right of centre, moves with q2.
+            let u = 24.0 + 40.0 * self.q[1];
+            let v = 16.0 + 40.0 * self.q[0];
+            let mut rgb = vec![0u8; (3 * w * h) as usize];
+            for y in 0..h {
+                for x in 0..w {
+                    let d = ((x as f64 + 0.5 - u).powi(2) + (y as f64 + 0.5 - v).powi(2)).sqrt();
+                    let g = (255.0 * (d / 20.0).min(1.0)) as u8;
+                    let i = 3 * (y * w + x) as usize;
+                    rgb[i..i + 3].copy_from_slice(&[g, g, g]);
+                }
+            }
+            Ok(Some(CameraFrame { stamp: now, width: w, height: h, rgb, intrinsics: CameraIntrinsics::equidistant(w, h, 2.4) }))
+        }
+    }
+    impl FbgInterrogator for MockPlant {
+        type Error = MockError;
+        fn read(&mut self, _now: Stamp) -> Result<Option<FbgSample>, MockError> {
+            Ok(None)
+        }
+    }
+    impl Motors for MockPlant {
+        type Error = MockError;
+        fn state(&mut self) -> Result<MotorState, MockError> {
+            Ok(MotorState::at_rest(Stamp::new(self.t_ns, 0), self.q))
+        }
+        fn command(&mut self, cmd: &MotorCommand) -> Result<(), MockError> {
+            self.v = cmd.velocity;
+            self.commands.push(cmd.velocity);
+            Ok(())
+        }
+        fn halt(&mut self) -> Result<(), MockError> {
+            self.v = [0.0; 3];
+            self.halted = true;
+            Ok(())
+        }
+    }
+    impl Plant for MockPlant {
+        fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError> {
+            let dt = (t.t_ns - self.t_ns) as f64 * 1e-9;
+            for i in 0..3 {
+                self.q[i] += self.v[i] * dt;
+            }
+            self.t_ns = t.t_ns;
+            Ok(())
+        }
+    }
+
+    /// Dark pixels are deep: depth = 255 - grey.
+    struct DarkIsDeep;
+    impl DepthEstimator for DarkIsDeep {
+        fn name(&self) -> &str {
+            "dark-is-deep"
+        }
+        fn estimate(&mut self, f: &CameraFrame) -> Result<DepthMap, DepthError> {
+            let values = f.rgb.chunks(3).map(|p| 255.0 - p[0] as f32).collect();
+            Ok(DepthMap { width: f.width, height: f.height, values, kind: DepthKind::Relative })
+        }
+    }
+
+    fn setup() -> (MockPlant, Navigator, LoopConfig) {
+        let limits = MotorLimits { position_min: [-1.0, -1.0, 0.0], position_max: [1.0, 1.0, 1.0], velocity_max: [0.5, 0.5, 0.01] };
+        let nav = Navigator::new(NavigatorParams::default(), limits.clone(), Box::new(DarkIsDeep), [[0.0, 0.2], [0.2, 0.0]]).unwrap();
+        let plant = MockPlant { t_ns: 0, q: [0.0; 3], v: [0.0; 3], halted: false, commands: vec![] };
+        (plant, nav, LoopConfig { period_ns: 33_333_333, time_limit_ns: 5_000_000_000, limits })
+    }
+
+    #[test]
+    fn loop_centres_the_lumen_and_halts_at_the_end() {
+        let (mut plant, mut nav, cfg) = setup();
+        let mut last_e = f64::NAN;
+        let summary = run_loop(&mut plant, &mut nav, &cfg, |_, r| {
+            if let Some(e) = r.step.telemetry.e_px {
+                last_e = e[0].hypot(e[1]);
+            }
+            Flow::Continue
+        })
+        .unwrap();
+        assert_eq!(summary.reason, "time limit reached");
+        assert_eq!(summary.steps, 151);
+        assert!(last_e < 1.5, "the lumen is centred at the end: |e| = {last_e} px");
+        assert!(plant.halted, "motors are halted at the end");
+        assert!(plant.q[2] > 0.02, "insertion advanced once centred: {}", plant.q[2]);
+        assert_eq!(summary.supervised_commands, 0);
+    }
+
+    #[test]
+    fn observer_stops_the_loop_and_time_is_integer() {
+        let (mut plant, mut nav, cfg) = setup();
+        let mut stamps = vec![];
+        let s = run_loop(&mut plant, &mut nav, &cfg, |_, r| {
+            stamps.push(r.frame.stamp.t_ns);
+            if r.k == 9 { Flow::Stop { success: true, reason: "done".into() } } else { Flow::Continue }
+        })
+        .unwrap();
+        assert!(s.success);
+        assert_eq!(s.steps, 10);
+        assert_eq!(stamps[9], 9 * 33_333_333);
+        assert!(plant.halted);
+    }
+}
