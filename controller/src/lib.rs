@@ -11,19 +11,29 @@
 //! * [`depth`]: a depth map from the endoscope image (VDEN through ONNX Runtime, or an oracle).
 //! * [`roi`]: the region of interest Omega, the largest 8-connected component of the deepest
 //!   5 % of pixels, its centre of mass p and the continuous image feature y (section II.A).
+//! * [`rbf`]: the Gaussian RBF basis theta(q) of the adaptive networks.
+//! * [`adaptive`]: the image-Jacobian networks (eqs. visJnn, esti_visFlowE, adaptive) and the
+//!   velocity law with the guarded pseudo-inverse.
+//! * [`shape_predict`]: shape Jacobian networks, follow-the-leader and Kalman prediction, and
+//!   the energy prediction (eqs. fbgCons1-3).
+//! * [`mpc`]: the visual and combined MPC (eq. visOpti, section III.C) on clarabel.
 //! * [`navigator`]: the [`Navigator`] that runs one control step per [`endotwin_hal::SensorFrame`].
 //! * [`params`]: the controller's parameters with the paper's defaults.
 //! * [`shape`]: the shape estimate (from the FBG fibre) and elastic energy.
 
 #![warn(missing_docs)]
 
+pub mod adaptive;
 pub mod depth;
+pub mod mpc;
 pub mod navigator;
 pub mod params;
+pub mod rbf;
 pub mod roi;
 pub mod shape;
+pub mod shape_predict;
 
 pub use depth::{DepthError, DepthEstimator, DepthMap};
-pub use navigator::{Navigator, NavigatorError, NavigatorState, Step, Telemetry};
-pub use params::{InsertionPolicy, Method, NavigatorParams};
+pub use navigator::{FeatureObservation, Law, Navigator, NavigatorError, NavigatorState, ShapeSensor, Step, Telemetry};
+pub use params::{InsertionPolicy, Method, NavigatorParams, VisionLaw};
 pub use roi::{Roi, RoiParams, RoiTracker};

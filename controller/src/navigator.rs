@@ -1,25 +1,55 @@
 //! The [`Navigator`]: one control step per [`SensorFrame`].
 //!
 //! Pipeline of a step (paper Fig. 1):
-//! camera frame → depth ([`DepthEstimator`]) → ROI Omega and feature y ([`crate::roi`]) →
-//! image error e = y - y_d → control law → insertion policy → motor limits → [`MotorCommand`].
 //!
-//! The control law here is the *proportional lumen-centring law*, the seam that the paper's
-//! adaptive visual servoing and MPC (their own modules) replace:
-//! qdot' = -K e_n, with e_n = (y - y_d) / (width / 2) the normalised image error and K a fixed
-//! 2x2 gain matrix from image axes to the deflection motors (q1, q2). It needs the signs of
-//! the image Jacobian, which the adaptive law learns instead.
+//! 1. camera frame → depth ([`DepthEstimator`]) → ROI Omega and feature y ([`crate::roi`]);
+//! 2. image flow error (eq. esti_visFlowE) between consecutive frames and one step of the
+//!    composite adaptation law (eq. adaptive) of the image-Jacobian networks
+//!    ([`crate::adaptive`]);
+//! 3. FBG sample → [`ShapeSensor`] → [`ShapeEstimate`] → shape predictor: shape flow error,
+//!    J_s adaptation, Kalman filter ([`crate::shape_predict`]);
+//! 4. the shared insertion policy ([`crate::params::InsertionPolicy`]) gives the insertion
+//!    speed cap u3_ref;
+//! 5. the law: `planning` = the combined MPC ([`crate::mpc`], eqs. visOpti, visCons1,
+//!    fbgCons1-3); `no-planning` = the visual MPC (same solver, lambda_k = 0) or, with
+//!    `vision_law = velocity-law`, the adaptive velocity law qdot = -mu_c J_c^+ e. While the
+//!    learned deflection Jacobian is near-singular (zero initial weights) the controller
+//!    explores with a deterministic dither and does not insert. If the MPC fails (solver status,
+//!    NaN) the velocity law is used and the step is flagged (`Telemetry::fallback`);
+//! 6. motor limits ([`MotorLimits::clamp`], and qdot_3 >= 0) → [`MotorCommand`]. A lost lumen,
+//!    a motor fault or a non-finite reading stops the motors. The command is always finite.
+//!
+//! ## Units
+//!
+//! y, y_d and e are reported in camera pixels (`Telemetry::e_px`); internally the servo works
+//! on e_n = e / (W / 2) (image half-widths) and on normalised motor speeds u = qdot / qdot_max
+//! (see [`crate::adaptive`]). The image flow error is reported in both (half-widths/s and px/s).
+//!
+//! ## Connecting the FBG shape sensing (the seam)
+//!
+//! Shape information enters through the [`ShapeSensor`] trait: implement it for the FBG
+//! reconstruction (`fn update(&mut self, sample: &FbgSample) -> Option<ShapeEstimate>`) and
+//! pass it with the elastic model to [`Navigator::with_shape_sensor`]; [`Navigator::step`]
+//! then calls it whenever a frame carries an FBG sample. Alternatively call
+//! [`Navigator::step_with_shape`] with an estimate computed elsewhere (the sensor is then not
+//! called). Without an elastic model or shape, `planning` runs as the visual MPC and the
+//! telemetry's energies stay `None`.
 //!
 //! The state ([`NavigatorState`]) is plain serialisable data, so a run can be saved and
-//! replayed; the depth estimator is not state and is passed in at construction.
+//! replayed; the depth estimator and the shape sensor are not state and are passed in.
 
-use endotwin_hal::{MotorCommand, MotorLimits, SensorFrame, Stamp};
+use endotwin_hal::{FbgSample, MotorCommand, MotorLimits, MotorState, SensorFrame, Stamp};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::adaptive::{self, ImageJacobianNet};
 use crate::depth::{DepthEstimator, DepthMap};
-use crate::params::NavigatorParams;
+use crate::mpc::{self, MpcProblem, ShapeTerm};
+use crate::params::{Method, NavigatorParams, VisionLaw};
+use crate::rbf::RbfBasis;
 use crate::roi::{self, Roi, RoiTracker, TrackEvent};
+use crate::shape::{ElasticModel, ShapeEstimate};
+use crate::shape_predict::{ShapePredictor, ShapeProfile};
 
 /// Why a navigator could not be built.
 #[derive(Debug, Error)]
@@ -28,6 +58,56 @@ pub enum NavigatorError {
     /// A parameter is out of range (the message names it).
     #[error("invalid controller parameters: {0}")]
     Params(String),
+    /// The motor limits are unusable (the message names the field).
+    #[error("invalid motor limits: {0}")]
+    Limits(String),
+}
+
+/// The seam to the FBG shape sensing: turns interrogator samples into shape estimates.
+pub trait ShapeSensor {
+    /// Processes one sample; `None` when no estimate could be made from it.
+    fn update(&mut self, sample: &FbgSample) -> Option<ShapeEstimate>;
+}
+
+/// One camera frame's feature measurement (what perception hands to the control core).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FeatureObservation {
+    /// Time of the camera frame.
+    pub stamp: Stamp,
+    /// The ROI centre of mass p in camera pixels, `None` if no lumen was found.
+    pub p_px: Option<[f64; 2]>,
+    /// Image width, in pixels.
+    pub width: u32,
+    /// Image height, in pixels.
+    pub height: u32,
+}
+
+/// Which law produced the command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Law {
+    /// Motors stopped (no lumen, fault, bad reading).
+    #[default]
+    Stop,
+    /// Exploration dither plus the velocity law (Jacobian not yet usable; no insertion).
+    Explore,
+    /// The adaptive velocity law.
+    VelocityLaw,
+    /// The MPC (visual or combined).
+    Mpc,
+    /// The velocity law after an MPC failure.
+    Fallback,
+}
+
+/// The last camera frame used for the image flow.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FrameMemo {
+    /// y_n at that frame.
+    pub y_n: [f64; 2],
+    /// Motor position then.
+    pub q: [f64; 3],
+    /// Frame time, in ns.
+    pub t_ns: u64,
 }
 
 /// The navigator's internal state: plain data.
@@ -45,9 +125,22 @@ pub struct NavigatorState {
     pub image_width: u32,
     /// Image height of the last frame, in pixels.
     pub image_height: u32,
+    /// The image-Jacobian networks (created by [`Navigator::new`]).
+    pub image_net: Option<ImageJacobianNet>,
+    /// The shape predictor (created on the first shape estimate).
+    pub shape: Option<ShapePredictor>,
+    /// The previous MPC solution shifted by one stage (the warm start).
+    pub warm: Vec<[f64; 3]>,
+    /// The last frame with a feature, for the image flow.
+    pub last_frame: Option<FrameMemo>,
+    /// E(t+1) predicted at the previous step, in J.
+    pub predicted_energy_next_j: Option<f64>,
 }
 
 /// Per-step telemetry (ViSP style: the error and what produced the command).
+///
+/// Every field is deterministic given the inputs except `solve_time_s` (wall time): exclude
+/// it from byte-identical traces (see [`Telemetry::deterministic`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Telemetry {
     /// Image feature y (camera-frame pixels), if the lumen has been seen.
@@ -58,7 +151,44 @@ pub struct Telemetry {
     pub e_px: Option<[f64; 2]>,
     /// Normalised image error e / (width / 2) (dimensionless).
     pub e_norm: Option<[f64; 2]>,
-    /// Whether the ROI was found in this step's frame (None = no new frame).
+    /// Image flow error ydot - J_c qdot (eq. esti_visFlowE) in half-widths per second, when a
+    /// new frame gave a flow.
+    pub image_flow_error: Option<[f64; 2]>,
+    /// The same in pixels per second.
+    pub image_flow_error_px_s: Option<[f64; 2]>,
+    /// |sdot~_a|, the shape flow prediction error, in 1/(m s), when a new shape gave a flow.
+    pub shape_flow_error: Option<f64>,
+    /// Energy of the measured shape on the predictor's grid (eq. fbgCons3 at k = 0), in J.
+    pub energy_measured_j: Option<f64>,
+    /// Energy reported by the FBG reconstruction itself, in J.
+    pub energy_fbg_j: Option<f64>,
+    /// E(t) as predicted one step earlier, in J.
+    pub energy_predicted_j: Option<f64>,
+    /// Predicted energy flow sum_k |E(t+k+1) - E(t+k)| over the horizon, in J.
+    pub energy_flow_predicted_j: Option<f64>,
+    /// MPC cost (image + energy-flow terms) at the solution.
+    pub mpc_cost: Option<f64>,
+    /// Image part of the MPC cost.
+    pub mpc_image_cost: Option<f64>,
+    /// Energy-flow part of the MPC cost.
+    pub mpc_energy_cost: Option<f64>,
+    /// Interior-point iterations of the step's QPs.
+    pub mpc_iterations: u32,
+    /// QPs solved this step.
+    pub mpc_qps: u32,
+    /// Wall time of the MPC, in s. NOT deterministic: exclude from traces.
+    pub solve_time_s: Option<f64>,
+    /// Why the MPC fell back to the velocity law, if it did.
+    pub fallback: Option<String>,
+    /// The law that produced the command.
+    pub law: Law,
+    /// The learned image Jacobian J_n(q) (normalised units, see [`crate::adaptive`]).
+    pub jacobian_n: [[f64; 3]; 2],
+    /// Smallest singular value of its deflection columns.
+    pub jacobian_sigma_min: f64,
+    /// Frobenius norm of the image network weights.
+    pub weight_norm: f64,
+    /// Whether the lumen was found in this step's frame (None = no new frame).
     pub roi_found: Option<bool>,
     /// What the feature tracker did.
     pub track_event: Option<TrackEvent>,
@@ -70,6 +200,13 @@ pub struct Telemetry {
     pub depth_error: Option<String>,
     /// Whether the command had to be clamped to the motor limits.
     pub clamped: bool,
+}
+
+impl Telemetry {
+    /// A copy without the non-deterministic fields (wall time), for byte-identical traces.
+    pub fn deterministic(&self) -> Telemetry {
+        Telemetry { solve_time_s: None, ..self.clone() }
+    }
 }
 
 /// What one step returns: the command plus everything needed to inspect it.
@@ -90,17 +227,43 @@ pub struct Navigator {
     params: NavigatorParams,
     limits: MotorLimits,
     depth: Box<dyn DepthEstimator>,
+    shape_sensor: Option<Box<dyn ShapeSensor>>,
+    elastic: Option<ElasticModel>,
     state: NavigatorState,
-    /// Proportional seam gains: rows q1, q2; columns e_u, e_v (rad/s per unit normalised error).
-    gain: [[f64; 2]; 2],
 }
 
 impl Navigator {
-    /// Builds a navigator. `gain` maps the normalised image error (u, v) to deflection motor
-    /// speeds (q1, q2) for the proportional law.
-    pub fn new(params: NavigatorParams, limits: MotorLimits, depth: Box<dyn DepthEstimator>, gain: [[f64; 2]; 2]) -> Result<Self, NavigatorError> {
+    /// Builds a navigator. The image-Jacobian networks start from
+    /// `params.initial_jacobian` (or zero), over the q1, q2 ranges of `limits`.
+    pub fn new(params: NavigatorParams, limits: MotorLimits, depth: Box<dyn DepthEstimator>) -> Result<Self, NavigatorError> {
         params.validate().map_err(NavigatorError::Params)?;
-        Ok(Self { params, limits, depth, state: NavigatorState::default(), gain })
+        for i in 0..3 {
+            if !(limits.velocity_max[i].is_finite() && limits.velocity_max[i] > 0.0) {
+                return Err(NavigatorError::Limits(format!("velocity_max[{i}] must be positive and finite, got {}", limits.velocity_max[i])));
+            }
+            if !(limits.position_min[i].is_finite() && limits.position_max[i].is_finite() && limits.position_max[i] > limits.position_min[i]) {
+                return Err(NavigatorError::Limits(format!("position_min[{i}] < position_max[{i}] required (finite)")));
+            }
+        }
+        let basis = Self::basis(&params, &limits);
+        let state = NavigatorState { image_net: Some(ImageJacobianNet::new(basis, params.initial_jacobian)), ..Default::default() };
+        Ok(Self { params, limits, depth, shape_sensor: None, elastic: None, state })
+    }
+
+    fn basis(params: &NavigatorParams, limits: &MotorLimits) -> RbfBasis {
+        RbfBasis::new(params.neurons, params.rbf_width, [limits.position_min[0], limits.position_min[1]], [limits.position_max[0], limits.position_max[1]])
+    }
+
+    /// Attaches the FBG shape sensing and the elastic model used for energies.
+    pub fn with_shape_sensor(mut self, sensor: Box<dyn ShapeSensor>, elastic: ElasticModel) -> Self {
+        self.shape_sensor = Some(sensor);
+        self.elastic = Some(elastic);
+        self
+    }
+
+    /// Sets the elastic model (needed for energies with [`Navigator::step_with_shape`]).
+    pub fn set_elastic_model(&mut self, elastic: ElasticModel) {
+        self.elastic = Some(elastic);
     }
 
     /// The parameters.
@@ -108,86 +271,278 @@ impl Navigator {
         &self.params
     }
 
+    /// The motor limits.
+    pub fn limits(&self) -> &MotorLimits {
+        &self.limits
+    }
+
     /// The internal state (serialisable).
     pub fn state(&self) -> &NavigatorState {
         &self.state
     }
 
-    /// Replaces the internal state (to resume a saved run).
+    /// Replaces the internal state (to resume a saved run). A state without networks gets
+    /// fresh ones.
     pub fn restore(&mut self, state: NavigatorState) {
         self.state = state;
+        if self.state.image_net.is_none() {
+            self.state.image_net = Some(ImageJacobianNet::new(Self::basis(&self.params, &self.limits), self.params.initial_jacobian));
+        }
     }
 
-    /// Runs one control step.
+    /// Runs one control step; the shape sensor (if attached) is fed the frame's FBG sample.
     pub fn step(&mut self, frame: &SensorFrame) -> Step {
-        let dt = match self.state.last_stamp {
-            Some(prev) if frame.stamp.t_ns > prev.t_ns => (frame.stamp.t_ns - prev.t_ns) as f64 * 1e-9,
-            _ => 0.0,
+        let shape = match (&frame.fbg, self.shape_sensor.as_mut()) {
+            (Some(sample), Some(sensor)) => sensor.update(sample),
+            _ => None,
         };
+        self.step_with_shape(frame, shape.as_ref())
+    }
+
+    /// Runs one control step with a shape estimate supplied by the caller (the shape sensor is
+    /// not called).
+    pub fn step_with_shape(&mut self, frame: &SensorFrame, shape: Option<&ShapeEstimate>) -> Step {
         let mut tel = Telemetry { depth_source: self.depth.name().to_string(), ..Default::default() };
         let mut roi_out = None;
         let mut depth_out = None;
-
+        let mut obs = None;
         if let Some(cam) = &frame.camera {
-            self.state.image_width = cam.width;
-            self.state.image_height = cam.height;
+            let mut p = None;
             match cam.validate().map_err(crate::depth::DepthError::Shape).and_then(|_| self.depth.estimate(cam)) {
                 Ok(depth) => {
                     let sx = cam.width as f64 / depth.width.max(1) as f64;
                     let sy = cam.height as f64 / depth.height.max(1) as f64;
                     let prev = self.state.tracker.y.map(|y| [y[0] / sx, y[1] / sy]);
                     let roi = roi::extract(&depth, &self.params.roi, prev);
-                    let p = roi.as_ref().map(|r| [r.centroid[0] * sx, r.centroid[1] * sy]);
-                    tel.roi_found = Some(p.is_some());
-                    tel.track_event = Some(self.state.tracker.update(p, cam.width as f64, &self.params.roi));
+                    p = roi.as_ref().map(|r| [r.centroid[0] * sx, r.centroid[1] * sy]);
                     roi_out = roi;
                     depth_out = Some(depth);
                 }
-                Err(err) => {
-                    tel.depth_error = Some(err.to_string());
-                    tel.roi_found = Some(false);
-                    tel.track_event = Some(self.state.tracker.update(None, cam.width as f64, &self.params.roi));
+                Err(err) => tel.depth_error = Some(err.to_string()),
+            }
+            obs = Some(FeatureObservation { stamp: cam.stamp, p_px: p, width: cam.width, height: cam.height });
+        }
+        let mut step = self.control(frame.stamp, &frame.motors, obs, shape, tel);
+        step.roi = roi_out;
+        step.depth = depth_out;
+        step
+    }
+
+    /// The control core without perception: one step from a feature measurement (or none, when
+    /// no new frame arrived), the motor state and an optional shape estimate. For tests on
+    /// synthetic plants and for feature sources other than the depth ROI.
+    pub fn step_feature(&mut self, stamp: Stamp, motors: &MotorState, obs: Option<FeatureObservation>, shape: Option<&ShapeEstimate>) -> Step {
+        let tel = Telemetry { depth_source: self.depth.name().to_string(), ..Default::default() };
+        self.control(stamp, motors, obs, shape, tel)
+    }
+
+    fn control(&mut self, stamp: Stamp, motors: &MotorState, obs: Option<FeatureObservation>, shape: Option<&ShapeEstimate>, mut tel: Telemetry) -> Step {
+        let dt = match self.state.last_stamp {
+            Some(prev) if stamp.t_ns > prev.t_ns => (stamp.t_ns - prev.t_ns) as f64 * 1e-9,
+            _ => 0.0,
+        };
+        let dt_pred = if dt > 0.0 { dt.clamp(1e-3, 0.5) } else { self.params.default_dt_s };
+        let vmax = self.limits.velocity_max;
+        let q = motors.position;
+        let q_ok = motors.is_finite();
+        let gains = self.params.gains();
+
+        // 1. The feature tracker.
+        let mut new_frame = false;
+        if let Some(o) = &obs {
+            self.state.image_width = o.width;
+            self.state.image_height = o.height;
+            tel.roi_found = Some(o.p_px.is_some());
+            let ev = self.state.tracker.update(o.p_px, o.width as f64, &self.params.roi);
+            tel.track_event = Some(ev);
+            new_frame = true;
+        }
+        let (w, h) = (self.state.image_width as f64, self.state.image_height as f64);
+        let half = (w * 0.5).max(1.0);
+        let y_d = [self.params.roi.desired[0] * w, self.params.roi.desired[1] * h];
+        tel.y_d = y_d;
+        tel.y = self.state.tracker.y;
+        let lost = self.state.tracker.y.is_none() || self.state.tracker.lost_frames > 0 || w < 1.0;
+        let e_n = self.state.tracker.y.map(|y| [(y[0] - y_d[0]) / half, (y[1] - y_d[1]) / half]);
+        if let (Some(y), Some(en)) = (self.state.tracker.y, e_n) {
+            tel.e_px = Some([y[0] - y_d[0], y[1] - y_d[1]]);
+            tel.e_norm = Some(en);
+        }
+
+        // 2. Image flow error and adaptation (eq. esti_visFlowE, eq. adaptive).
+        let net = self.state.image_net.get_or_insert_with(|| ImageJacobianNet::new(Self::basis(&self.params, &self.limits), self.params.initial_jacobian));
+        if new_frame {
+            let jumped = matches!(tel.track_event, Some(TrackEvent::JumpAccepted | TrackEvent::Acquired));
+            match (obs, e_n) {
+                (Some(o), Some(en)) if !lost && q_ok => {
+                    let y_n = [self.state.tracker.y.unwrap_or(y_d)[0] / half, self.state.tracker.y.unwrap_or(y_d)[1] / half];
+                    if let Some(prev) = self.state.last_frame.filter(|_| !jumped) {
+                        if o.stamp.t_ns > prev.t_ns {
+                            let dtf = (o.stamp.t_ns - prev.t_ns) as f64 * 1e-9;
+                            let ydot = [(y_n[0] - prev.y_n[0]) / dtf, (y_n[1] - prev.y_n[1]) / dtf];
+                            let u = [0, 1, 2].map(|a| (q[a] - prev.q[a]) / dtf / vmax[a]);
+                            let qp = [prev.q[0], prev.q[1]];
+                            let fe = net.flow_error(qp, u, ydot);
+                            net.adapt(qp, u, en, fe, &gains, dtf);
+                            tel.image_flow_error = Some(fe);
+                            tel.image_flow_error_px_s = Some([fe[0] * half, fe[1] * half]);
+                        }
+                    }
+                    self.state.last_frame = Some(FrameMemo { y_n, q, t_ns: o.stamp.t_ns });
+                }
+                _ => self.state.last_frame = None,
+            }
+        }
+        let jn = net.jacobian([q[0], q[1]]);
+        let jd = nalgebra::Matrix2x3::new(jn[(0, 0)], jn[(0, 1)], 0.0, jn[(1, 0)], jn[(1, 1)], 0.0);
+        let smin = adaptive::sigma_min(&jd);
+        tel.jacobian_n = [[jn[(0, 0)], jn[(0, 1)], jn[(0, 2)]], [jn[(1, 0)], jn[(1, 1)], jn[(1, 2)]]];
+        tel.jacobian_sigma_min = smin;
+        tel.weight_norm = net.weight_norm();
+
+        // 3. Shape: flow error, J_s adaptation, Kalman filter, measured energy.
+        tel.energy_predicted_j = self.state.predicted_energy_next_j.take();
+        if let (Some(est), Some(el)) = (shape, self.elastic.as_ref()) {
+            tel.energy_fbg_j = Some(est.energy.total()).filter(|v| v.is_finite());
+            if let (Some(profile), true) = (ShapeProfile::from_estimate(est, el, self.params.shape_cell_m), q_ok) {
+                match self.state.shape.as_mut() {
+                    Some(sp) => {
+                        let ob = sp.observe(profile, q, est.stamp.t_ns, vmax, &gains);
+                        tel.shape_flow_error = ob.flow_error_norm;
+                        tel.energy_measured_j = Some(ob.energy_j);
+                    }
+                    None => {
+                        tel.energy_measured_j = Some(profile.energy());
+                        let basis = Self::basis(&self.params, &self.limits);
+                        self.state.shape = Some(ShapePredictor::new(profile, basis, q, est.stamp.t_ns, self.params.shape_process_var, self.params.shape_measurement_var));
+                    }
                 }
             }
         }
 
-        let (w, h) = (self.state.image_width as f64, self.state.image_height as f64);
-        let y_d = [self.params.roi.desired[0] * w, self.params.roi.desired[1] * h];
-        tel.y_d = y_d;
-        tel.y = self.state.tracker.y;
-        let lost = self.state.tracker.y.is_none() || self.state.tracker.lost_frames > 0;
-        let mut qdot = [0.0; 3];
-        if let (Some(y), false) = (self.state.tracker.y, lost) {
-            let e = [y[0] - y_d[0], y[1] - y_d[1]];
-            let half = (w * 0.5).max(1.0);
-            let en = [e[0] / half, e[1] / half];
-            tel.e_px = Some(e);
-            tel.e_norm = Some(en);
-            for (i, q) in qdot.iter_mut().take(2).enumerate() {
-                *q = -(self.gain[i][0] * en[0] + self.gain[i][1] * en[1]);
+        // 4-5. Insertion policy and the law.
+        let faulted = motors.faults.iter().any(|f| f.any()) || !q_ok;
+        let mut u = [0.0; 3];
+        match e_n {
+            Some(en) if !lost && !faulted && en.iter().all(|v| v.is_finite()) => {
+                let exploring = smin < self.params.explore_sigma;
+                let mut scale = insertion_scale(&self.params.insertion, en[0].hypot(en[1]));
+                if exploring && self.params.insertion.require_jacobian {
+                    scale = 0.0;
+                }
+                tel.insertion_scale = scale;
+                let u3_ref = (scale * self.params.insertion.max_speed_m_s / vmax[2]).clamp(0.0, 1.0);
+                let u_vl = adaptive::velocity_law_with_insertion(&jn, en, self.params.mu_c, u3_ref, self.params.pinv_sigma_min);
+                let u_vl = [u_vl[0].clamp(-1.0, 1.0), u_vl[1].clamp(-1.0, 1.0), u_vl[2].clamp(0.0, 1.0)];
+                let use_mpc = self.params.method == Method::Planning || self.params.vision_law == VisionLaw::Mpc;
+                if exploring {
+                    let t = stamp.t_ns as f64 * 1e-9;
+                    let ph = std::f64::consts::TAU * t / self.params.explore_period_s;
+                    let a = self.params.explore_amplitude;
+                    u = [u_vl[0] + a * ph.sin(), u_vl[1] + a * (1.5 * ph).cos(), u_vl[2]];
+                    tel.law = Law::Explore;
+                    self.state.warm.clear();
+                } else if use_mpc {
+                    let mut mp = self.params.mpc();
+                    if self.params.method == Method::NoPlanning {
+                        mp.lambda_scale = 0.0;
+                    }
+                    let s_a = self.state.shape.as_ref().map(|s| s.profile.active_vec());
+                    let shape_term = match (&self.state.shape, &s_a) {
+                        (Some(sp), Some(sa)) => Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: sa }),
+                        _ => None,
+                    };
+                    let u_prev = [0, 1, 2].map(|a| self.state.last_command[a] / vmax[a]);
+                    let problem = MpcProblem {
+                        dt_s: dt_pred,
+                        e_n: en,
+                        q,
+                        vmax,
+                        qmin: self.limits.position_min,
+                        qmax: self.limits.position_max,
+                        u3_ref,
+                        u_prev,
+                        image: &*net,
+                        shape: shape_term,
+                    };
+                    let warm = if self.state.warm.is_empty() { None } else { Some(self.state.warm.as_slice()) };
+                    let t0 = std::time::Instant::now();
+                    let res = mpc::solve(&problem, &mp, warm, u_vl);
+                    tel.solve_time_s = Some(t0.elapsed().as_secs_f64());
+                    match res {
+                        Ok(sol) if sol.u.first().is_some_and(|u0| u0.iter().all(|v| v.is_finite())) => {
+                            u = sol.u[0];
+                            tel.mpc_cost = Some(sol.cost);
+                            tel.mpc_image_cost = Some(sol.image_cost);
+                            tel.mpc_energy_cost = Some(sol.energy_cost);
+                            tel.mpc_iterations = sol.iterations;
+                            tel.mpc_qps = sol.qps as u32;
+                            if !sol.predicted_energy_j.is_empty() {
+                                tel.energy_flow_predicted_j = Some(sol.energy_flow_j());
+                                self.state.predicted_energy_next_j = sol.predicted_energy_j.get(1).copied();
+                            }
+                            self.state.warm = sol.u[1..].to_vec();
+                            tel.law = Law::Mpc;
+                        }
+                        Ok(_) => {
+                            u = u_vl;
+                            tel.fallback = Some("mpc: non-finite solution".into());
+                            tel.law = Law::Fallback;
+                            self.state.warm.clear();
+                        }
+                        Err(err) => {
+                            u = u_vl;
+                            tel.fallback = Some(err.to_string());
+                            tel.law = Law::Fallback;
+                            self.state.warm.clear();
+                        }
+                    }
+                } else {
+                    u = u_vl;
+                    tel.law = Law::VelocityLaw;
+                }
             }
-            let scale = self.insertion_scale(en[0].hypot(en[1]));
-            tel.insertion_scale = scale;
-            qdot[2] = scale * self.params.insertion.max_speed_m_s;
+            _ => {
+                tel.law = Law::Stop;
+                self.state.warm.clear();
+            }
         }
-        let period = if dt > 0.0 { dt } else { 0.0 };
-        let clamped = self.limits.clamp(&frame.motors.position, qdot, period);
+
+        // 6. Limits: speed, position over the next period, qdot_3 >= 0, finite.
+        let mut qdot = [u[0] * vmax[0], u[1] * vmax[1], (u[2] * vmax[2]).max(0.0)];
+        if !qdot.iter().all(|v| v.is_finite()) {
+            qdot = [0.0; 3];
+            tel.law = Law::Stop;
+        }
+        let pos = if q_ok { q } else { [0.0; 3] };
+        let mut clamped = if q_ok { self.limits.clamp(&pos, qdot, dt_pred) } else { [0.0; 3] };
+        clamped[2] = clamped[2].max(0.0);
+        for v in clamped.iter_mut() {
+            if !v.is_finite() {
+                *v = 0.0;
+            }
+        }
         tel.clamped = clamped != qdot;
         self.state.last_command = clamped;
-        self.state.last_stamp = Some(frame.stamp);
+        self.state.last_stamp = Some(stamp);
         self.state.steps += 1;
-        Step { command: MotorCommand { stamp: frame.stamp, velocity: clamped }, telemetry: tel, roi: roi_out, depth: depth_out }
+        Step { command: MotorCommand { stamp, velocity: clamped }, telemetry: tel, roi: None, depth: None }
     }
 
     /// The insertion policy's speed scale g(|e_n|) (see [`crate::params::InsertionPolicy`]).
     pub fn insertion_scale(&self, e_norm: f64) -> f64 {
-        let p = &self.params.insertion;
-        if !e_norm.is_finite() {
-            return 0.0;
-        }
-        ((p.stop_error - e_norm) / (p.stop_error - p.centred_error)).clamp(0.0, 1.0)
+        insertion_scale(&self.params.insertion, e_norm)
     }
 }
+
+/// g(|e_n|) of the insertion policy.
+fn insertion_scale(p: &crate::params::InsertionPolicy, e_norm: f64) -> f64 {
+    if !e_norm.is_finite() {
+        return 0.0;
+    }
+    ((p.stop_error - e_norm) / (p.stop_error - p.centred_error)).clamp(0.0, 1.0)
+}
+
 
 #[cfg(test)]
 mod tests {
@@ -213,6 +568,11 @@ mod tests {
         }
     }
 
+    /// J_n with the image u axis driven by q2 and v by q1 (the old proportional seam's signs).
+    fn params() -> NavigatorParams {
+        NavigatorParams { initial_jacobian: Some([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]), ..Default::default() }
+    }
+
     fn limits() -> MotorLimits {
         MotorLimits { position_min: [-3.0, -3.0, 0.0], position_max: [3.0, 3.0, 1.0], velocity_max: [1.0, 1.0, 0.02] }
     }
@@ -229,22 +589,30 @@ mod tests {
 
     #[test]
     fn lumen_right_of_centre_commands_q2_and_slows_insertion() {
-        let mut nav = Navigator::new(NavigatorParams::default(), limits(), Box::new(Blob(48, 32)), [[0.0, 1.0], [1.0, 0.0]]).unwrap();
+        let mut nav = Navigator::new(params(), limits(), Box::new(Blob(48, 32))).unwrap();
         let s = nav.step(&frame(0, 64));
         let e = s.telemetry.e_px.unwrap();
         assert!((e[0] - 16.0).abs() < 1.0 && e[1].abs() < 1.0, "{e:?}");
         assert!(s.command.velocity[1] < 0.0);
-        assert!(s.command.velocity[0].abs() < 0.05);
+        assert!(s.command.velocity[0].abs() < 0.1 * s.command.velocity[1].abs(), "{:?}", s.command.velocity);
         // |e_n| = 0.5 = stop_error: insertion stopped.
         assert!(s.command.velocity[2].abs() < 1e-3);
-        let mut nav = Navigator::new(NavigatorParams::default(), limits(), Box::new(Blob(32, 32)), [[0.0, 1.0], [1.0, 0.0]]).unwrap();
+        let mut nav = Navigator::new(params(), limits(), Box::new(Blob(32, 32))).unwrap();
         let s = nav.step(&frame(0, 64));
-        assert!((s.command.velocity[2] - 0.01).abs() < 1e-9, "centred lumen inserts at full speed");
+        assert_eq!(s.telemetry.law, Law::Mpc);
+        // The MPC ramps up (smoothness term against the previous command 0): >= 95 % at once.
+        let v3 = s.command.velocity[2];
+        assert!(v3 > 0.0095 && v3 <= 0.01 + 1e-12, "centred lumen inserts at full speed: {:?}", s.command.velocity);
+        let p = NavigatorParams { vision_law: VisionLaw::VelocityLaw, method: Method::NoPlanning, ..params() };
+        let mut nav = Navigator::new(p, limits(), Box::new(Blob(32, 32))).unwrap();
+        let s = nav.step(&frame(0, 64));
+        assert_eq!(s.telemetry.law, Law::VelocityLaw);
+        assert!((s.command.velocity[2] - 0.01).abs() < 1e-12);
     }
 
     #[test]
     fn no_camera_no_lumen_means_stop() {
-        let mut nav = Navigator::new(NavigatorParams::default(), limits(), Box::new(Blob(1, 1)), [[1.0, 0.0], [0.0, 1.0]]).unwrap();
+        let mut nav = Navigator::new(params(), limits(), Box::new(Blob(1, 1))).unwrap();
         let mut f = frame(0, 32);
         f.camera = None;
         let s = nav.step(&f);
@@ -253,7 +621,7 @@ mod tests {
 
     #[test]
     fn state_serialises() {
-        let mut nav = Navigator::new(NavigatorParams::default(), limits(), Box::new(Blob(10, 20)), [[1.0, 0.0], [0.0, 1.0]]).unwrap();
+        let mut nav = Navigator::new(params(), limits(), Box::new(Blob(10, 20))).unwrap();
         nav.step(&frame(0, 32));
         let json = serde_json::to_string(nav.state()).unwrap();
         let back: NavigatorState = serde_json::from_str(&json).unwrap();
@@ -263,6 +631,19 @@ mod tests {
     #[test]
     fn bad_params_rejected() {
         let p = NavigatorParams { mu_e: -1.0, ..Default::default() };
-        assert!(Navigator::new(p, limits(), Box::new(Blob(0, 0)), [[0.0; 2]; 2]).is_err());
+        assert!(Navigator::new(p, limits(), Box::new(Blob(0, 0))).is_err());
+        let mut l = limits();
+        l.velocity_max[2] = 0.0;
+        assert!(matches!(Navigator::new(params(), l, Box::new(Blob(0, 0))), Err(NavigatorError::Limits(_))));
+    }
+
+    #[test]
+    fn zero_initial_jacobian_explores_without_inserting() {
+        let p = NavigatorParams { initial_jacobian: None, ..Default::default() };
+        let mut nav = Navigator::new(p, limits(), Box::new(Blob(40, 32))).unwrap();
+        let s = nav.step(&frame(250_000_000, 64));
+        assert_eq!(s.telemetry.law, Law::Explore);
+        assert_eq!(s.command.velocity[2], 0.0);
+        assert!(s.command.velocity[0].abs() + s.command.velocity[1].abs() > 0.0);
     }
 }

@@ -34,12 +34,27 @@ impl std::str::FromStr for Method {
     }
 }
 
+/// Which law the `no-planning` method uses for vision guidance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum VisionLaw {
+    /// The visual MPC of eq. visOpti (the combined MPC with lambda_k = 0). Default, so the two
+    /// methods differ only by the energy term.
+    #[default]
+    Mpc,
+    /// The adaptive velocity law qdot = -mu_c J_c^+ e (section II.C).
+    VelocityLaw,
+}
+
 /// How fast q3 advances while the lumen is being centred (the paper leaves this open).
 ///
 /// The insertion speed is `max_speed_m_s * g(|e|)` where `|e|` is the normalised image error
 /// (fraction of the image half-width) and g falls linearly from 1 at `|e| <= centred_error` to
-/// 0 at `|e| >= stop_error`. When the lumen is lost the insertion stops. The same policy is used
-/// by both methods.
+/// 0 at `|e| >= stop_error`. Insertion stops (speed 0) when the lumen is lost, and, with
+/// `require_jacobian`, while the learned image Jacobian of the deflection axes is still
+/// near-singular (the controller is exploring and cannot yet steer). The same policy is used
+/// by both methods: the velocity law inserts at this speed; the MPC may insert slower (this
+/// speed is its upper bound and the reference it tracks), never faster and never backwards.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InsertionPolicy {
@@ -49,11 +64,14 @@ pub struct InsertionPolicy {
     pub centred_error: f64,
     /// Normalised image error above which insertion stops.
     pub stop_error: f64,
+    /// Hold insertion while sigma_min of the learned deflection Jacobian is below
+    /// `NavigatorParams::explore_sigma` (exploring).
+    pub require_jacobian: bool,
 }
 
 impl Default for InsertionPolicy {
     fn default() -> Self {
-        Self { max_speed_m_s: 0.01, centred_error: 0.15, stop_error: 0.5 }
+        Self { max_speed_m_s: 0.01, centred_error: 0.15, stop_error: 0.5, require_jacobian: true }
     }
 }
 
@@ -81,6 +99,53 @@ pub struct NavigatorParams {
     pub lambda_scale: f64,
     /// The insertion policy (shared by both methods).
     pub insertion: InsertionPolicy,
+    /// Law of the `no-planning` method (visual MPC or velocity law).
+    pub vision_law: VisionLaw,
+    /// Initial image Jacobian estimate in normalised units (rows: image u, v; columns: q1, q2,
+    /// q3): image half-widths per second at full motor speed, i.e. J_n with
+    /// ydot / (W/2) = J_n (qdot / qdot_max). `None` = zero weights (the paper's "no a-priori
+    /// identification"); the controller then explores (see `explore_amplitude`) until the
+    /// learned deflection Jacobian is usable. The physical Jacobian J_c (px/rad, px/m) relates
+    /// as J_c = (W/2) J_n / qdot_max per column.
+    pub initial_jacobian: Option<[[f64; 3]; 2]>,
+    /// Width sigma of the Gaussian RBFs in normalised motor coordinates (centres on the 3 x 3
+    /// grid {-1, 0, 1}^2 over the q1, q2 position ranges; see `rbf.rs`).
+    pub rbf_width: f64,
+    /// Leakage (1/s) of the adaptation law towards the initial weights (0 = the paper's law).
+    pub weight_leak: f64,
+    /// Bound on the Frobenius norm of each network set's weights (projection; robustness).
+    pub weight_bound: f64,
+    /// Singular-value floor of the guarded pseudo-inverse (normalised units, 1/s): below it the
+    /// inverse is damped (damped least squares).
+    pub pinv_sigma_min: f64,
+    /// sigma_min of the learned deflection Jacobian below which the controller explores.
+    pub explore_sigma: f64,
+    /// Exploration amplitude, as a fraction of the deflection speed limits.
+    pub explore_amplitude: f64,
+    /// Exploration period (a deterministic Lissajous dither of q1, q2), in s.
+    pub explore_period_s: f64,
+    /// Prediction interval dt of the MPC when the step period is unknown (first step), in s.
+    pub default_dt_s: f64,
+    /// MPC: energy change per step (J) that costs as much as a unit normalised image error.
+    pub energy_scale_j: f64,
+    /// MPC: weight of tracking the insertion policy's speed (ours).
+    pub insertion_weight: f64,
+    /// MPC: weight of the deflection effort (regulariser).
+    pub effort_weight: f64,
+    /// MPC: weight of the speed change between stages (regulariser).
+    pub smooth_weight: f64,
+    /// MPC: most QPs per step (sequential linearisation).
+    pub sqp_iters: usize,
+    /// MPC: stop the QP sequence when the largest change of normalised speed is below this.
+    pub sqp_tol: f64,
+    /// MPC: interior-point iteration limit per QP.
+    pub solver_max_iter: u32,
+    /// Shape grid cell length for the shape predictor, in m.
+    pub shape_cell_m: f64,
+    /// Kalman process variance per shape prediction, in (1/m)^2.
+    pub shape_process_var: f64,
+    /// Kalman measurement variance of the FBG curvature, in (1/m)^2.
+    pub shape_measurement_var: f64,
     /// Region-of-interest extraction.
     pub roi: crate::roi::RoiParams,
 }
@@ -98,12 +163,53 @@ impl Default for NavigatorParams {
             eta_scale: 1.0,
             lambda_scale: 1.0,
             insertion: InsertionPolicy::default(),
+            vision_law: VisionLaw::Mpc,
+            initial_jacobian: None,
+            rbf_width: 0.6,
+            weight_leak: 0.0,
+            weight_bound: 100.0,
+            pinv_sigma_min: 0.05,
+            explore_sigma: 0.05,
+            explore_amplitude: 0.3,
+            explore_period_s: 2.0,
+            default_dt_s: 1.0 / 30.0,
+            energy_scale_j: 1e-3,
+            insertion_weight: 0.05,
+            effort_weight: 0.02,
+            smooth_weight: 1e-3,
+            sqp_iters: 3,
+            sqp_tol: 1e-3,
+            solver_max_iter: 60,
+            shape_cell_m: 0.01,
+            shape_process_var: 1e-2,
+            shape_measurement_var: 0.25,
             roi: crate::roi::RoiParams::default(),
         }
     }
 }
 
 impl NavigatorParams {
+    /// The MPC's parameters.
+    pub fn mpc(&self) -> crate::mpc::MpcParams {
+        crate::mpc::MpcParams {
+            horizon: self.horizon,
+            eta_scale: self.eta_scale,
+            lambda_scale: self.lambda_scale,
+            energy_scale_j: self.energy_scale_j,
+            insertion_weight: self.insertion_weight,
+            effort_weight: self.effort_weight,
+            smooth_weight: self.smooth_weight,
+            sqp_iters: self.sqp_iters,
+            sqp_tol: self.sqp_tol,
+            solver_max_iter: self.solver_max_iter,
+        }
+    }
+
+    /// The adaptation gains (eq. adaptive).
+    pub fn gains(&self) -> crate::adaptive::AdaptGains {
+        crate::adaptive::AdaptGains { mu_e: self.mu_e, mu_y: self.mu_y, gamma_inv: self.gamma_w_inv, leak: self.weight_leak, bound: self.weight_bound }
+    }
+
     /// eta_k = eta_scale / 2^k (paper section IV.A).
     pub fn eta(&self, k: usize) -> f64 {
         self.eta_scale / 2f64.powi(k as i32)
@@ -121,6 +227,31 @@ impl NavigatorParams {
         pos("mu_y", self.mu_y)?;
         pos("gamma_w_inv", self.gamma_w_inv)?;
         pos("mu_c", self.mu_c)?;
+        pos("rbf_width", self.rbf_width)?;
+        pos("weight_bound", self.weight_bound)?;
+        pos("pinv_sigma_min", self.pinv_sigma_min)?;
+        pos("explore_period_s", self.explore_period_s)?;
+        pos("default_dt_s", self.default_dt_s)?;
+        pos("energy_scale_j", self.energy_scale_j)?;
+        pos("shape_cell_m", self.shape_cell_m)?;
+        pos("shape_process_var", self.shape_process_var)?;
+        pos("shape_measurement_var", self.shape_measurement_var)?;
+        let nonneg = |name: &str, v: f64| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(format!("controller.{name} must be non-negative and finite, got {v}")) };
+        nonneg("weight_leak", self.weight_leak)?;
+        nonneg("explore_sigma", self.explore_sigma)?;
+        nonneg("explore_amplitude", self.explore_amplitude)?;
+        nonneg("insertion_weight", self.insertion_weight)?;
+        nonneg("effort_weight", self.effort_weight)?;
+        nonneg("smooth_weight", self.smooth_weight)?;
+        nonneg("sqp_tol", self.sqp_tol)?;
+        if self.sqp_iters == 0 || self.solver_max_iter == 0 {
+            return Err("controller.sqp_iters and controller.solver_max_iter must be at least 1".into());
+        }
+        if let Some(j) = &self.initial_jacobian {
+            if !j.iter().flatten().all(|v| v.is_finite()) {
+                return Err("controller.initial_jacobian must be finite".into());
+            }
+        }
         if self.neurons == 0 {
             return Err("controller.neurons must be at least 1".into());
         }

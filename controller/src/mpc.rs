@@ -1,0 +1,459 @@
+//! The learning-based MPC (paper eq. visOpti with eq. visCons1, and the combined problem of
+//! section III.C with eqs. fbgCons1-3), solved with clarabel as a sequence of QPs.
+//!
+//! ## Problem
+//!
+//! Decision variables: the normalised motor speeds u_k = qdot(t+k) / qdot_max, k = 0 .. Phi
+//! (Phi + 1 stages, as the paper's sums run over k in {0, .., Phi}). With the predictions
+//!
+//! * y_n(t+k+1) = y_n(t+k) + J_n(q(t+k)) u_k dt (eq. visCons1, normalised image units, so the
+//!   desired feature is y_d = 0 in error coordinates),
+//! * q(t+k+1) = q(t+k) + qdot_max * u_k dt,
+//! * E(t+k) from eqs. fbgCons1-3 ([`crate::shape_predict::EnergyModel`]),
+//!
+//! minimise
+//!
+//! sum_k eta_k |e_n(t+k+1)|^2 + lambda_k ((E(t+k+1) - E(t+k)) / E_s)^2
+//!   + rho_ins (u3_k - u3_ref)^2 + rho_u |u'_k|^2 + rho_d |u_k - u_{k-1}|^2
+//!
+//! subject to 0 <= u3_k <= u3_ref (qdot_3 >= 0; the shared insertion policy's speed is the
+//! cap), |u_{1,2}| <= 1 (speed limits) and the position limits of every axis along the
+//! horizon. E_s (`energy_scale_j`) makes the energy term dimensionless: an energy change of
+//! E_s per step costs as much as a full half-width image error. The last three terms are
+//! ours (the paper gives none): rho_ins makes the MPC insert at the policy's speed unless the
+//! other terms argue against it (without it the paper's cost never rewards insertion),
+//! rho_u and rho_d are small regularisers that make the QP strictly convex and smooth.
+//! With lambda_k = 0 the problem is exactly the visual MPC of eq. visOpti.
+//!
+//! ## Sequential QP
+//!
+//! The predictions are nonlinear in U (J_n and J_s depend on q; E is quadratic in s_a and
+//! piecewise quadratic in the insertion). Each QP linearises them about a nominal trajectory
+//! U_bar: the Jacobians are evaluated along q_bar(t+k), the energies are replaced by their
+//! first-order expansion E_bar_k + G_k (U - U_bar) (Gauss-Newton on the energy-flow term). The
+//! first nominal is the previous step's solution shifted by one stage (the warm start); each
+//! solution becomes the next nominal, until the change is below `sqp_tol` or `sqp_iters` QPs
+//! have run.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use nalgebra::{DMatrix, Matrix2x3, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::adaptive::ImageJacobianNet;
+use crate::shape_predict::{EnergyModel, ShapeJacobianNet};
+
+/// Parameters of the MPC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcParams {
+    /// Phi, the horizon; Phi + 1 stages are optimised. Paper: 20.
+    pub horizon: usize,
+    /// eta_k = eta_scale / 2^k. Paper: 1.
+    pub eta_scale: f64,
+    /// lambda_k = lambda_scale / 2^(k+1). Paper: 1.
+    pub lambda_scale: f64,
+    /// E_s, the energy change per step (J) that costs as much as a unit normalised image error.
+    pub energy_scale_j: f64,
+    /// rho_ins, weight of tracking the insertion policy's speed (ours).
+    pub insertion_weight: f64,
+    /// rho_u, weight of the deflection effort (ours, regulariser).
+    pub effort_weight: f64,
+    /// rho_d, weight of the speed change between stages (ours, regulariser).
+    pub smooth_weight: f64,
+    /// Most QPs per step.
+    pub sqp_iters: usize,
+    /// Stop the QP sequence when the largest change of u is below this.
+    pub sqp_tol: f64,
+    /// Interior-point iteration limit of one QP.
+    pub solver_max_iter: u32,
+}
+
+impl Default for MpcParams {
+    fn default() -> Self {
+        Self {
+            horizon: 20,
+            eta_scale: 1.0,
+            lambda_scale: 1.0,
+            energy_scale_j: 1e-3,
+            insertion_weight: 0.05,
+            effort_weight: 0.02,
+            smooth_weight: 1e-3,
+            sqp_iters: 3,
+            sqp_tol: 1e-3,
+            solver_max_iter: 60,
+        }
+    }
+}
+
+impl MpcParams {
+    /// eta_k (paper section IV.A).
+    pub fn eta(&self, k: usize) -> f64 {
+        self.eta_scale / 2f64.powi(k as i32)
+    }
+    /// lambda_k (paper section IV.A).
+    pub fn lambda(&self, k: usize) -> f64 {
+        self.lambda_scale / 2f64.powi(k as i32 + 1)
+    }
+}
+
+/// The shape side of the combined MPC.
+#[derive(Debug, Clone, Copy)]
+pub struct ShapeTerm<'a> {
+    /// The shape Jacobian networks (eq. fbgCons1).
+    pub net: &'a ShapeJacobianNet,
+    /// The energy model (eqs. fbgCons2-3).
+    pub energy: EnergyModel<'a>,
+    /// The current active shape s_a(t) (length m_a).
+    pub s_a: &'a [f64],
+}
+
+/// One MPC instance.
+#[derive(Debug, Clone, Copy)]
+pub struct MpcProblem<'a> {
+    /// Prediction interval dt, in s.
+    pub dt_s: f64,
+    /// Current normalised error e_n(t).
+    pub e_n: [f64; 2],
+    /// Current motor position q(t).
+    pub q: [f64; 3],
+    /// Speed limits qdot_max (rad/s, rad/s, m/s), all positive.
+    pub vmax: [f64; 3],
+    /// Lower position limits.
+    pub qmin: [f64; 3],
+    /// Upper position limits.
+    pub qmax: [f64; 3],
+    /// u3_ref in [0, 1]: the insertion policy's speed as a fraction of qdot_max,3.
+    pub u3_ref: f64,
+    /// The previous command, normalised (for the smoothness term).
+    pub u_prev: [f64; 3],
+    /// The image Jacobian networks.
+    pub image: &'a ImageJacobianNet,
+    /// The energy term (planning); `None` or lambda_scale = 0 gives the visual MPC.
+    pub shape: Option<ShapeTerm<'a>>,
+}
+
+/// What the MPC returns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MpcSolution {
+    /// The optimal normalised speeds u_k, k = 0 .. Phi.
+    pub u: Vec<[f64; 3]>,
+    /// The paper's cost (image and energy-flow terms) at the solution, under the last
+    /// linearisation.
+    pub cost: f64,
+    /// The image part of `cost`.
+    pub image_cost: f64,
+    /// The energy-flow part of `cost`.
+    pub energy_cost: f64,
+    /// Predicted e_n(t+k+1).
+    pub predicted_e: Vec<[f64; 2]>,
+    /// Predicted E(t+k), k = 0 .. Phi + 1, in J (the nonlinear prediction along the solution;
+    /// empty without a shape term).
+    pub predicted_energy_j: Vec<f64>,
+    /// QPs solved.
+    pub qps: usize,
+    /// Interior-point iterations, all QPs together.
+    pub iterations: u32,
+}
+
+impl MpcSolution {
+    /// sum_k |E(t+k+1) - E(t+k)|, the predicted energy flow over the horizon, in J.
+    pub fn energy_flow_j(&self) -> f64 {
+        self.predicted_energy_j.windows(2).map(|w| (w[1] - w[0]).abs()).sum()
+    }
+}
+
+/// Why the MPC failed (the navigator then falls back to the velocity law).
+#[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
+pub enum MpcError {
+    /// Bad input (non-finite state, zero limits, empty horizon).
+    #[error("mpc input: {0}")]
+    Input(String),
+    /// clarabel refused the problem data.
+    #[error("mpc: clarabel setup failed: {0}")]
+    Setup(String),
+    /// clarabel ended without a solution.
+    #[error("mpc: clarabel status {0}")]
+    Status(String),
+    /// The solution contains a NaN or infinity.
+    #[error("mpc: non-finite solution")]
+    NonFinite,
+}
+
+/// The nonlinear rollout of U: q(t+k), the Jacobians along it, e_n(t+k+1), s_a(t+k) and
+/// E(t+k) with its gradients.
+struct Rollout {
+    jn: Vec<Matrix2x3<f64>>,
+    e: Vec<[f64; 2]>,
+    /// J_s(q'(t+k)) per stage (m_a x 2).
+    js: Vec<DMatrix<f64>>,
+    /// E(t+k), k = 0 .. N.
+    energy: Vec<f64>,
+    /// dE(t+k)/ds_a(t+k), k = 0 .. N.
+    grad_sa: Vec<Vec<f64>>,
+    /// dE(t+k)/dL(t+k), k = 0 .. N.
+    grad_l: Vec<f64>,
+}
+
+fn rollout(p: &MpcProblem, u: &[[f64; 3]], with_grad: bool) -> Rollout {
+    let n = u.len();
+    let mut q = p.q;
+    let mut e = p.e_n;
+    let mut out = Rollout { jn: Vec::with_capacity(n), e: Vec::with_capacity(n), js: Vec::new(), energy: Vec::new(), grad_sa: Vec::new(), grad_l: Vec::new() };
+    let mut s_a: Vec<f64> = p.shape.map(|s| s.s_a.to_vec()).unwrap_or_default();
+    let mut l = 0.0;
+    if let Some(sh) = p.shape {
+        let mut g = vec![0.0; s_a.len()];
+        let (e0, dl) = sh.energy.energy(&s_a, 0.0, Some(&mut g));
+        out.energy.push(e0);
+        out.grad_sa.push(g);
+        out.grad_l.push(dl);
+    }
+    for uk in u {
+        let j = p.image.jacobian([q[0], q[1]]);
+        let dy = j * Vector3::from(*uk) * p.dt_s;
+        e = [e[0] + dy[0], e[1] + dy[1]];
+        out.jn.push(j);
+        out.e.push(e);
+        if let Some(sh) = p.shape {
+            let js = sh.net.jacobian([q[0], q[1]]);
+            for (r, v) in s_a.iter_mut().enumerate() {
+                *v += (js[(r, 0)] * uk[0] + js[(r, 1)] * uk[1]) * p.dt_s;
+            }
+            l += p.vmax[2] * uk[2].max(0.0) * p.dt_s;
+            let mut g = vec![0.0; s_a.len()];
+            let (ek, dl) = sh.energy.energy(&s_a, l, if with_grad { Some(&mut g) } else { None });
+            out.energy.push(ek);
+            out.grad_sa.push(g);
+            out.grad_l.push(dl);
+            out.js.push(js);
+        }
+        for a in 0..3 {
+            q[a] += p.vmax[a] * uk[a] * p.dt_s;
+        }
+    }
+    out
+}
+
+/// Solves the MPC. `warm` is the nominal trajectory to linearise about first (the previous
+/// solution shifted by one stage; any length, padded with its last entry or with `fallback`).
+pub fn solve(p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fallback: [f64; 3]) -> Result<MpcSolution, MpcError> {
+    let n = params.horizon + 1;
+    if params.horizon == 0 {
+        return Err(MpcError::Input("horizon must be at least 1".into()));
+    }
+    let finite = p.e_n.iter().chain(p.q.iter()).chain(p.u_prev.iter()).all(|v| v.is_finite()) && p.dt_s.is_finite() && p.u3_ref.is_finite();
+    if !finite || !(p.dt_s > 0.0) {
+        return Err(MpcError::Input("non-finite state or non-positive dt".into()));
+    }
+    if !p.vmax.iter().all(|v| v.is_finite() && *v > 0.0) {
+        return Err(MpcError::Input("speed limits must be positive and finite".into()));
+    }
+    let u3_ref = p.u3_ref.clamp(0.0, 1.0);
+    let sanitize = |u: [f64; 3]| [u[0].clamp(-1.0, 1.0), u[1].clamp(-1.0, 1.0), u[2].clamp(0.0, u3_ref)];
+    let mut nominal: Vec<[f64; 3]> = (0..n)
+        .map(|k| {
+            let w = warm.and_then(|w| w.get(k).or(w.last())).copied().unwrap_or(fallback);
+            let w = if w.iter().all(|v| v.is_finite()) { w } else { fallback };
+            sanitize(w)
+        })
+        .collect();
+    let shape = p.shape.filter(|_| params.lambda_scale > 0.0);
+    let pp = MpcProblem { shape, ..*p };
+    let mut iterations = 0u32;
+    let mut qps = 0;
+    let mut last = None;
+    for _ in 0..params.sqp_iters.max(1) {
+        let (sol, it) = solve_qp(&pp, params, &nominal, u3_ref)?;
+        iterations += it;
+        qps += 1;
+        let change = sol.iter().zip(&nominal).flat_map(|(a, b)| (0..3).map(move |i| (a[i] - b[i]).abs())).fold(0.0, f64::max);
+        nominal = sol;
+        last = Some(());
+        if change < params.sqp_tol {
+            break;
+        }
+    }
+    let _ = last;
+    // Evaluate the paper's cost on the nonlinear rollout of the solution.
+    let ro = rollout(&pp, &nominal, false);
+    let image_cost: f64 = ro.e.iter().enumerate().map(|(k, e)| params.eta(k) * (e[0] * e[0] + e[1] * e[1])).sum();
+    let energy_cost: f64 = ro.energy.windows(2).enumerate().map(|(k, w)| params.lambda(k) * ((w[1] - w[0]) / params.energy_scale_j).powi(2)).sum();
+    let predicted_energy_j = if p.shape.is_some() && shape.is_none() {
+        rollout(p, &nominal, false).energy
+    } else {
+        ro.energy.clone()
+    };
+    Ok(MpcSolution { u: nominal, cost: image_cost + energy_cost, image_cost, energy_cost, predicted_e: ro.e, predicted_energy_j, qps, iterations })
+}
+
+/// One QP about `nominal`; returns the new U and the interior-point iterations.
+fn solve_qp(p: &MpcProblem, params: &MpcParams, nominal: &[[f64; 3]], u3_ref: f64) -> Result<(Vec<[f64; 3]>, u32), MpcError> {
+    let n = nominal.len();
+    let nv = 3 * n;
+    let ro = rollout(p, nominal, true);
+    let dt = p.dt_s;
+    let mut hp = DMatrix::<f64>::zeros(nv, nv);
+    let mut qv = vec![0.0; nv];
+
+    // Image term: y_{k+1} = e0 + sum_{j<=k} B_j u_j, B_j = J_n(q_bar_j) dt.
+    // Block (i, j) of P = 2 S_max(i,j) B_i^T B_j with S_m = sum_{k>=m} eta_k.
+    let mut suffix = vec![0.0; n + 1];
+    for k in (0..n).rev() {
+        suffix[k] = suffix[k + 1] + params.eta(k);
+    }
+    let b: Vec<Matrix2x3<f64>> = ro.jn.iter().map(|j| j * dt).collect();
+    for i in 0..n {
+        for j in i..n {
+            let blk = b[i].transpose() * b[j] * (2.0 * suffix[j]);
+            for r in 0..3 {
+                for c in 0..3 {
+                    hp[(3 * i + r, 3 * j + c)] += blk[(r, c)];
+                    if i != j {
+                        hp[(3 * j + c, 3 * i + r)] += blk[(r, c)];
+                    }
+                }
+            }
+        }
+        let g = b[i].transpose() * nalgebra::Vector2::from(p.e_n) * (2.0 * suffix[i]);
+        for r in 0..3 {
+            qv[3 * i + r] += g[r];
+        }
+    }
+
+    // Energy-flow term, linearised: E_k = E_bar_k + G_k (U - U_bar).
+    if let Some(_sh) = p.shape {
+        // G_k[j] for j < k: d s_a(k) / d u'_j = J_s(q_bar_j) dt; d L(k) / d u3_j = vmax3 dt.
+        let mut gprev = vec![0.0; nv];
+        for k in 0..n {
+            let mut gk = vec![0.0; nv];
+            let gsa = &ro.grad_sa[k + 1];
+            for j in 0..=k {
+                let js = &ro.js[j];
+                let mut a0 = 0.0;
+                let mut a1 = 0.0;
+                for (r, g) in gsa.iter().enumerate() {
+                    a0 += g * js[(r, 0)];
+                    a1 += g * js[(r, 1)];
+                }
+                gk[3 * j] = a0 * dt;
+                gk[3 * j + 1] = a1 * dt;
+                gk[3 * j + 2] = ro.grad_l[k + 1] * p.vmax[2] * dt;
+            }
+            let w = params.lambda(k) / (params.energy_scale_j * params.energy_scale_j);
+            let a: Vec<f64> = gk.iter().zip(&gprev).map(|(x, y)| x - y).collect();
+            let d_bar = ro.energy[k + 1] - ro.energy[k];
+            let au: f64 = a.iter().zip(nominal.iter().flat_map(|u| u.iter())).map(|(x, y)| x * y).sum();
+            let c = d_bar - au;
+            for r in 0..nv {
+                if a[r] == 0.0 {
+                    continue;
+                }
+                qv[r] += 2.0 * w * c * a[r];
+                for s in 0..nv {
+                    hp[(r, s)] += 2.0 * w * a[r] * a[s];
+                }
+            }
+            gprev = gk;
+        }
+    }
+
+    // Insertion tracking, effort and smoothness.
+    for k in 0..n {
+        hp[(3 * k + 2, 3 * k + 2)] += 2.0 * params.insertion_weight;
+        qv[3 * k + 2] -= 2.0 * params.insertion_weight * u3_ref;
+        for a in 0..2 {
+            hp[(3 * k + a, 3 * k + a)] += 2.0 * params.effort_weight;
+        }
+        for a in 0..3 {
+            let i = 3 * k + a;
+            hp[(i, i)] += 2.0 * params.smooth_weight * if k + 1 < n { 2.0 } else { 1.0 };
+            if k == 0 {
+                qv[i] -= 2.0 * params.smooth_weight * p.u_prev[a];
+            } else {
+                hp[(i, i - 3)] -= 2.0 * params.smooth_weight;
+                hp[(i - 3, i)] -= 2.0 * params.smooth_weight;
+            }
+        }
+    }
+
+    // Constraints A x + s = b, s >= 0.
+    let mut ri = Vec::new();
+    let mut ci = Vec::new();
+    let mut vals = Vec::new();
+    let mut bv = Vec::new();
+    let mut row = 0usize;
+    let mut push = |entries: &[(usize, f64)], rhs: f64, ri: &mut Vec<usize>, ci: &mut Vec<usize>, vals: &mut Vec<f64>, bv: &mut Vec<f64>| {
+        for &(c, v) in entries {
+            ri.push(row);
+            ci.push(c);
+            vals.push(v);
+        }
+        bv.push(rhs);
+        row += 1;
+    };
+    for k in 0..n {
+        for a in 0..2 {
+            push(&[(3 * k + a, 1.0)], 1.0, &mut ri, &mut ci, &mut vals, &mut bv);
+            push(&[(3 * k + a, -1.0)], 1.0, &mut ri, &mut ci, &mut vals, &mut bv);
+        }
+        push(&[(3 * k + 2, 1.0)], u3_ref, &mut ri, &mut ci, &mut vals, &mut bv);
+        push(&[(3 * k + 2, -1.0)], 0.0, &mut ri, &mut ci, &mut vals, &mut bv);
+    }
+    // Position limits, only on axes that can reach a limit within the horizon.
+    for a in 0..3 {
+        let step = p.vmax[a] * dt;
+        let reach = step * n as f64;
+        let up = (p.qmax[a] - p.q[a]).max(0.0);
+        let lo = (p.qmin[a] - p.q[a]).min(0.0);
+        if up < reach {
+            for k in 0..n {
+                let e: Vec<(usize, f64)> = (0..=k).map(|j| (3 * j + a, step)).collect();
+                push(&e, up, &mut ri, &mut ci, &mut vals, &mut bv);
+            }
+        }
+        if -lo < reach && a != 2 {
+            for k in 0..n {
+                let e: Vec<(usize, f64)> = (0..=k).map(|j| (3 * j + a, -step)).collect();
+                push(&e, -lo, &mut ri, &mut ci, &mut vals, &mut bv);
+            }
+        }
+    }
+    let m = bv.len();
+    let amat = CscMatrix::new_from_triplets(m, nv, ri, ci, vals);
+    // Upper triangle of P.
+    let mut pr = Vec::new();
+    let mut pc = Vec::new();
+    let mut pvals = Vec::new();
+    for c in 0..nv {
+        for r in 0..=c {
+            let v = hp[(r, c)];
+            if v != 0.0 || r == c {
+                pr.push(r);
+                pc.push(c);
+                pvals.push(if v.is_finite() { v } else { f64::NAN });
+            }
+        }
+    }
+    if pvals.iter().any(|v| !v.is_finite()) || qv.iter().any(|v| !v.is_finite()) || bv.iter().any(|v| !v.is_finite()) {
+        return Err(MpcError::NonFinite);
+    }
+    let pmat = CscMatrix::new_from_triplets(nv, nv, pr, pc, pvals);
+    let settings = DefaultSettings::<f64> { verbose: false, max_iter: params.solver_max_iter, presolve_enable: false, ..DefaultSettings::default() };
+    let cones = [SupportedConeT::NonnegativeConeT(m)];
+    let mut solver = DefaultSolver::new(&pmat, &qv, &amat, &bv, &cones, settings).map_err(|e| MpcError::Setup(e.to_string()))?;
+    solver.solve();
+    let st = solver.solution.status;
+    if !matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        return Err(MpcError::Status(format!("{st:?}")));
+    }
+    let x = &solver.solution.x;
+    if x.len() != nv || x.iter().any(|v| !v.is_finite()) {
+        return Err(MpcError::NonFinite);
+    }
+    // Interior-point solutions sit within tolerance of the bounds; snap them inside.
+    let u: Vec<[f64; 3]> = (0..n).map(|k| [x[3 * k].clamp(-1.0, 1.0), x[3 * k + 1].clamp(-1.0, 1.0), x[3 * k + 2].clamp(0.0, u3_ref)]).collect();
+    Ok((u, solver.solution.iterations))
+}

@@ -1,0 +1,460 @@
+//! Shape and elastic-energy prediction for the shape planner (paper section III).
+//!
+//! ## The shape vector
+//!
+//! A [`ShapeEstimate`] (FBG reconstruction, arc length s from the proximal end) is resampled
+//! onto a uniform grid of cells of length `ds` indexed **from the tip**: cell n covers the body
+//! distance d in [n ds, (n + 1) ds) from the tip and carries c_n = [kappa_1, kappa_2, tau]
+//! (1/m, 1/m, rad/m) at its centre. The first `n_active` cells are the active part s_a
+//! (m_a = 3 n_active components), the rest the passive part.
+//!
+//! ## Predictions over the horizon (k = 0 .. Phi)
+//!
+//! * Active part, eq. fbgCons1: s_a(t+k+1) = s_a(t+k) + J_s(q'(t+k)) u'(t+k) dt, with J_s in
+//!   R^{m_a x 2} given by m_a adaptive RBF networks ([`ShapeJacobianNet`], one per component,
+//!   xi neurons each, the basis of [`crate::rbf`]), u' = q'dot / q'dot_max normalised.
+//! * Follow-the-leader, eq. fbgCons2: after an insertion L(t+k) = sum of q3dot dt, the body
+//!   cell at distance d from the tip takes the shape the body had at d - L. The passive cells
+//!   with d - L inside the active part form s_f (m_f = L / ds cells, m_i = the cells inserted
+//!   per step, m_o = m_a - m_i): they copy the proximal end of the (predicted) active part,
+//!   exactly the shift matrix of eq. fbgCons2 for integer m_i, linearly interpolated for
+//!   fractional ones.
+//! * Passive part s_p: the state prediction of a per-cell Kalman filter ([`PassiveKalman`])
+//!   whose transition is the same follow-the-leader shift by the measured insertion, with
+//!   process noise for the tissue's deformation; over the horizon its prediction is the
+//!   filtered shape shifted by L(t+k).
+//! * Energy, eq. fbgCons3: E = sum over cells of 1/2 (EI(d) |kappa|^2 + GJ tau^2) ds, with EI of
+//!   the cell's own body position (active or shaft) from the [`ElasticModel`].
+//!
+//! [`EnergyModel::energy`] returns E with its exact gradient with respect to s_a (through the
+//! active cells and the follow-the-leader copies) and to L, which the MPC uses to linearise.
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use crate::adaptive::AdaptGains;
+use crate::rbf::RbfBasis;
+use crate::shape::{ElasticModel, ShapeEstimate};
+
+/// The shape on the tip-indexed uniform grid, with the per-cell energy coefficients.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShapeProfile {
+    /// Cell length ds, in metres.
+    pub ds_m: f64,
+    /// Number of active cells (the tip's `active_length / ds`).
+    pub n_active: usize,
+    /// [kappa_1 1/m, kappa_2 1/m, tau rad/m] per cell, cell 0 at the tip.
+    pub cells: Vec<[f64; 3]>,
+    /// 1/2 EI ds per cell, in J m (multiplies |kappa|^2).
+    pub bend_coef: Vec<f64>,
+    /// 1/2 GJ ds, in J m (multiplies tau^2).
+    pub twist_coef: f64,
+}
+
+impl ShapeProfile {
+    /// Resamples an estimate onto cells of length `ds_m` (linear interpolation of kappa and tau
+    /// in s). `None` if the estimate has fewer than 2 nodes, non-increasing s, or is shorter
+    /// than two cells. Non-finite values are read as 0.
+    pub fn from_estimate(est: &ShapeEstimate, elastic: &ElasticModel, ds_m: f64) -> Option<Self> {
+        let n = est.s_m.len();
+        if n < 2 || est.kappa.len() != n || est.tau.len() != n || !(ds_m > 0.0) {
+            return None;
+        }
+        if est.s_m.windows(2).any(|w| !(w[1] > w[0])) || !est.s_m.iter().all(|s| s.is_finite()) {
+            return None;
+        }
+        let s0 = est.s_m[0];
+        let tip = est.s_m[n - 1];
+        let len = tip - s0;
+        let cells = (len / ds_m).floor() as usize;
+        if cells < 2 {
+            return None;
+        }
+        let active_s = est.s_m[est.active_start.min(n - 1)];
+        let n_active = (((tip - active_s) / ds_m).round() as usize).clamp(1, cells - 1);
+        let fin = |v: f64| if v.is_finite() { v } else { 0.0 };
+        let mut out = Vec::with_capacity(cells);
+        let mut bend = Vec::with_capacity(cells);
+        let mut seg = n - 2;
+        for c in 0..cells {
+            let s = tip - (c as f64 + 0.5) * ds_m;
+            while seg > 0 && est.s_m[seg] > s {
+                seg -= 1;
+            }
+            let (sa, sb) = (est.s_m[seg], est.s_m[seg + 1]);
+            let w = ((s - sa) / (sb - sa)).clamp(0.0, 1.0);
+            let lerp = |a: f64, b: f64| fin(a) * (1.0 - w) + fin(b) * w;
+            out.push([
+                lerp(est.kappa[seg][0], est.kappa[seg + 1][0]),
+                lerp(est.kappa[seg][1], est.kappa[seg + 1][1]),
+                lerp(est.tau[seg], est.tau[seg + 1]),
+            ]);
+            // Stiffness of the body position: the active section is the distal n_active cells.
+            let ei = if c < n_active { elastic.active_bending_stiffness_nm2 } else { elastic.shaft_bending_stiffness_nm2 };
+            bend.push(0.5 * fin(ei) * ds_m);
+        }
+        Some(Self { ds_m, n_active, cells: out, bend_coef: bend, twist_coef: 0.5 * fin(elastic.torsional_stiffness_nm2) * ds_m })
+    }
+
+    /// m_a = 3 n_active.
+    pub fn m_a(&self) -> usize {
+        3 * self.n_active
+    }
+
+    /// The active part s_a as a flat vector [kappa_1, kappa_2, tau] per cell, tip first.
+    pub fn active_vec(&self) -> Vec<f64> {
+        self.cells[..self.n_active].iter().flat_map(|c| c.iter().copied()).collect()
+    }
+
+    /// The elastic energy of the profile as it is (eq. fbgCons3 at k = 0), in J.
+    pub fn energy(&self) -> f64 {
+        self.cells.iter().zip(&self.bend_coef).map(|(c, b)| b * (c[0] * c[0] + c[1] * c[1]) + self.twist_coef * c[2] * c[2]).sum()
+    }
+
+    /// Whether another profile has the same grid (cell count, size and active cells).
+    pub fn same_grid(&self, other: &ShapeProfile) -> bool {
+        self.cells.len() == other.cells.len() && self.n_active == other.n_active && (self.ds_m - other.ds_m).abs() < 1e-12
+    }
+}
+
+/// Shifts a tip-indexed profile by an insertion of `shift_m` (follow-the-leader, eq.
+/// fbgCons2): cell n takes the value at cell position n - shift / ds (linear interpolation;
+/// positions before the tip take the tip's value).
+fn shifted_value(src: &dyn Fn(usize) -> [f64; 3], n: usize, shift_cells: f64, len: usize) -> ([f64; 3], usize, f64) {
+    let f = n as f64 - shift_cells;
+    if f <= 0.0 {
+        return (src(0), 0, 0.0);
+    }
+    let i0 = (f.floor() as usize).min(len - 1);
+    let w = f - i0 as f64;
+    if i0 + 1 >= len {
+        return (src(i0), i0, 0.0);
+    }
+    let (a, b) = (src(i0), src(i0 + 1));
+    ([a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2])], i0, w)
+}
+
+/// The m_a adaptive networks of the shape Jacobian J_s(q') (eq. fbgCons1). Row r of J_s is
+/// (W_r theta(q'))^T with W_r in R^{2 x xi}.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShapeJacobianNet {
+    /// The basis theta(q').
+    pub basis: RbfBasis,
+    /// m_a, the number of networks (rows).
+    pub m_a: usize,
+    /// Weights, `w[(r * 2 + a) * xi + j]`: row r, deflection axis a, neuron j.
+    pub weights: Vec<f64>,
+}
+
+impl ShapeJacobianNet {
+    /// m_a networks starting at zero (the shape Jacobian is learned online, as in the paper).
+    pub fn new(basis: RbfBasis, m_a: usize) -> Self {
+        let xi = basis.len();
+        Self { basis, m_a, weights: vec![0.0; m_a * 2 * xi] }
+    }
+
+    /// J_s(q') in R^{m_a x 2}, in shape units (1/m, rad/m) per second per unit of u'.
+    pub fn jacobian(&self, q: [f64; 2]) -> DMatrix<f64> {
+        let theta = self.basis.eval(q);
+        let xi = theta.len();
+        DMatrix::from_fn(self.m_a, 2, |r, a| {
+            let w = &self.weights[(r * 2 + a) * xi..(r * 2 + a + 1) * xi];
+            w.iter().zip(&theta).map(|(w, t)| w * t).sum()
+        })
+    }
+
+    /// The shape flow prediction error sdot~_a = sdot_a - J_s(q') u' (the paper's Fig. 6
+    /// quantity).
+    pub fn flow_error(&self, q: [f64; 2], u: [f64; 2], sdot: &[f64]) -> Vec<f64> {
+        let j = self.jacobian(q);
+        (0..self.m_a).map(|r| sdot.get(r).copied().unwrap_or(0.0) - j[(r, 0)] * u[0] - j[(r, 1)] * u[1]).collect()
+    }
+
+    /// One Euler step of the adaptation law, the shape analogue of eq. adaptive (no tracking
+    /// term: the shape has no set-point): W_r += dt Gamma^-1 mu_y sdot~_r u' theta^T, then the
+    /// leakage (towards 0) and norm projection of [`AdaptGains`].
+    pub fn adapt(&mut self, q: [f64; 2], u: [f64; 2], flow_err: &[f64], g: &AdaptGains, dt: f64) {
+        if !(dt > 0.0 && dt.is_finite()) || flow_err.len() != self.m_a || !flow_err.iter().chain(u.iter()).all(|v| v.is_finite()) {
+            return;
+        }
+        let theta = self.basis.eval(q);
+        let xi = theta.len();
+        for (r, fe) in flow_err.iter().enumerate() {
+            let s = g.gamma_inv * g.mu_y * fe * dt;
+            for a in 0..2 {
+                for (j, t) in theta.iter().enumerate() {
+                    let k = (r * 2 + a) * xi + j;
+                    self.weights[k] += s * u[a] * t - g.leak * dt * self.weights[k];
+                }
+            }
+        }
+        let norm = self.weights.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if g.bound.is_finite() && g.bound > 0.0 && norm > g.bound {
+            let k = g.bound / norm;
+            self.weights.iter_mut().for_each(|x| *x *= k);
+        }
+    }
+}
+
+/// A per-cell Kalman filter of the whole profile with the follow-the-leader shift as its
+/// transition (the "state prediction in the Kalman filter" of section III.B).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PassiveKalman {
+    /// Filtered cells (tip first).
+    pub x: Vec<[f64; 3]>,
+    /// Variance per cell (same for the three components), in (1/m)^2.
+    pub p: Vec<f64>,
+    /// Process noise added per prediction, in (1/m)^2.
+    pub process_var: f64,
+    /// Measurement noise variance, in (1/m)^2.
+    pub measurement_var: f64,
+}
+
+impl PassiveKalman {
+    /// A filter initialised on a measured profile.
+    pub fn new(profile: &ShapeProfile, process_var: f64, measurement_var: f64) -> Self {
+        Self { x: profile.cells.clone(), p: vec![measurement_var; profile.cells.len()], process_var, measurement_var }
+    }
+
+    /// The prediction step: shift by the insertion `shift_m` since the last update (eq.
+    /// fbgCons2 as the transition) and add process noise.
+    pub fn predict(&mut self, shift_m: f64, ds_m: f64) {
+        let len = self.x.len();
+        if len == 0 || !shift_m.is_finite() {
+            return;
+        }
+        let sc = shift_m / ds_m;
+        let old = self.x.clone();
+        let oldp = self.p.clone();
+        let src = |i: usize| old[i];
+        for n in 0..len {
+            let (v, i0, _) = shifted_value(&src, n, sc, len);
+            self.x[n] = v;
+            self.p[n] = oldp[i0] + self.process_var;
+        }
+    }
+
+    /// The update step with a measured profile (same grid).
+    pub fn update(&mut self, z: &ShapeProfile) {
+        for ((x, p), c) in self.x.iter_mut().zip(self.p.iter_mut()).zip(&z.cells) {
+            let k = *p / (*p + self.measurement_var);
+            for i in 0..3 {
+                x[i] += k * (c[i] - x[i]);
+            }
+            *p *= 1.0 - k;
+        }
+    }
+}
+
+/// The energy predictor of eq. fbgCons3 over a filtered profile.
+#[derive(Debug, Clone, Copy)]
+pub struct EnergyModel<'a> {
+    /// The current profile (energy coefficients, active size).
+    pub profile: &'a ShapeProfile,
+    /// The passive cells' Kalman estimate (tip first, whole profile).
+    pub passive: &'a [[f64; 3]],
+}
+
+impl EnergyModel<'_> {
+    /// E(s_a, L): the energy with active part `s_a` (length m_a) after an insertion L =
+    /// `shift_m` (eq. fbgCons1-3), in J. If `grad_sa` is given (length m_a) it receives
+    /// dE/ds_a; the second value returned is dE/dL (J/m).
+    pub fn energy(&self, s_a: &[f64], shift_m: f64, mut grad_sa: Option<&mut [f64]>) -> (f64, f64) {
+        let pr = self.profile;
+        let na = pr.n_active;
+        let len = pr.cells.len().min(self.passive.len());
+        if let Some(g) = grad_sa.as_deref_mut() {
+            g.iter_mut().for_each(|v| *v = 0.0);
+        }
+        let cell = |i: usize| -> [f64; 3] {
+            if i < na {
+                [s_a[3 * i], s_a[3 * i + 1], s_a[3 * i + 2]]
+            } else {
+                self.passive[i]
+            }
+        };
+        let mut e = 0.0;
+        let mut de_dl = 0.0;
+        let coef = |n: usize, v: &[f64; 3]| [pr.bend_coef[n] * v[0], pr.bend_coef[n] * v[1], pr.twist_coef * v[2]];
+        for n in 0..na.min(len) {
+            let v = cell(n);
+            let c = coef(n, &v);
+            e += c[0] * v[0] + c[1] * v[1] + c[2] * v[2];
+            if let Some(g) = grad_sa.as_deref_mut() {
+                for i in 0..3 {
+                    g[3 * n + i] += 2.0 * c[i];
+                }
+            }
+        }
+        let sc = if shift_m.is_finite() { shift_m.max(0.0) / pr.ds_m } else { 0.0 };
+        for n in na..len {
+            let (v, i0, w) = shifted_value(&cell, n, sc, len);
+            let c = coef(n, &v);
+            e += c[0] * v[0] + c[1] * v[1] + c[2] * v[2];
+            let f = n as f64 - sc;
+            if f > 0.0 && i0 + 1 < len {
+                // d v / dL = -(cell(i0+1) - cell(i0)) / ds.
+                let (a, b) = (cell(i0), cell(i0 + 1));
+                for i in 0..3 {
+                    de_dl += 2.0 * c[i] * (-(b[i] - a[i]) / pr.ds_m);
+                }
+            }
+            if let Some(g) = grad_sa.as_deref_mut() {
+                // Follow-the-leader copies of active cells (and the tip clamp).
+                let (wa, wb) = if f <= 0.0 { (1.0, 0.0) } else { (1.0 - w, w) };
+                for (idx, wt) in [(i0, wa), (i0 + 1, wb)] {
+                    if idx < na && wt != 0.0 {
+                        for i in 0..3 {
+                            g[3 * idx + i] += 2.0 * c[i] * wt;
+                        }
+                    }
+                }
+            }
+        }
+        (e, de_dl)
+    }
+}
+
+/// Everything the shape side of the controller keeps between steps (plain data).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShapePredictor {
+    /// The latest measured profile.
+    pub profile: ShapeProfile,
+    /// The shape Jacobian networks.
+    pub net: ShapeJacobianNet,
+    /// The Kalman filter of the whole profile.
+    pub kalman: PassiveKalman,
+    /// Motor position [q1, q2, q3] at the latest shape.
+    pub q_at: [f64; 3],
+    /// Time of the latest shape, in nanoseconds.
+    pub t_ns: u64,
+}
+
+/// What one shape observation produced (telemetry).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ShapeObservation {
+    /// |sdot~_a|, the 2-norm of the shape flow prediction error (1/m/s), if a flow could be
+    /// measured (two consecutive estimates on the same grid).
+    pub flow_error_norm: Option<f64>,
+    /// The measured energy of the profile (eq. fbgCons3 at k = 0), in J.
+    pub energy_j: f64,
+}
+
+impl ShapePredictor {
+    /// Starts on a first profile.
+    pub fn new(profile: ShapeProfile, basis: RbfBasis, q: [f64; 3], t_ns: u64, process_var: f64, measurement_var: f64) -> Self {
+        let net = ShapeJacobianNet::new(basis, profile.m_a());
+        let kalman = PassiveKalman::new(&profile, process_var, measurement_var);
+        Self { profile, net, kalman, q_at: q, t_ns }
+    }
+
+    /// Takes a new measured profile at motor position `q` and time `t_ns`: measures the active
+    /// shape flow, adapts J_s, runs the Kalman predict (shift by the measured insertion) and
+    /// update. `vmax` converts q'dot to u'. A profile on another grid restarts the predictor
+    /// (the networks too).
+    pub fn observe(&mut self, profile: ShapeProfile, q: [f64; 3], t_ns: u64, vmax: [f64; 3], gains: &AdaptGains) -> ShapeObservation {
+        let energy_j = profile.energy();
+        if !profile.same_grid(&self.profile) {
+            let basis = self.net.basis.clone();
+            *self = Self::new(profile, basis, q, t_ns, self.kalman.process_var, self.kalman.measurement_var);
+            return ShapeObservation { flow_error_norm: None, energy_j };
+        }
+        let mut flow_error_norm = None;
+        if t_ns > self.t_ns {
+            let dt = (t_ns - self.t_ns) as f64 * 1e-9;
+            let old = self.profile.active_vec();
+            let new = profile.active_vec();
+            let sdot: Vec<f64> = new.iter().zip(&old).map(|(a, b)| (a - b) / dt).collect();
+            let u = [(q[0] - self.q_at[0]) / dt / vmax[0].max(1e-12), (q[1] - self.q_at[1]) / dt / vmax[1].max(1e-12)];
+            let qm = [self.q_at[0], self.q_at[1]];
+            let err = self.net.flow_error(qm, u, &sdot);
+            flow_error_norm = Some(err.iter().map(|x| x * x).sum::<f64>().sqrt());
+            self.net.adapt(qm, u, &err, gains, dt);
+            self.kalman.predict(q[2] - self.q_at[2], profile.ds_m);
+        }
+        self.kalman.update(&profile);
+        self.profile = profile;
+        self.q_at = q;
+        self.t_ns = t_ns;
+        ShapeObservation { flow_error_norm, energy_j }
+    }
+
+    /// The energy model for the MPC.
+    pub fn model(&self) -> EnergyModel<'_> {
+        EnergyModel { profile: &self.profile, passive: &self.kalman.x }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use endotwin_hal::Stamp;
+
+    fn elastic() -> ElasticModel {
+        ElasticModel { active_bending_stiffness_nm2: 0.01, shaft_bending_stiffness_nm2: 0.05, torsional_stiffness_nm2: 0.02, active_length_m: 0.1, sensed_length_m: 1.0 }
+    }
+
+    /// An estimate with nodes every 1 cm, constant curvature in the shaft, a bend in the active part.
+    fn estimate(kshaft: f64, kact: f64) -> ShapeEstimate {
+        let s: Vec<f64> = (0..=100).map(|i| i as f64 * 0.01).collect();
+        let kappa = s.iter().map(|&s| if s >= 0.9 { [kact, 0.0] } else { [kshaft, 0.0] }).collect();
+        ShapeEstimate {
+            stamp: Stamp::default(),
+            s_m: s.clone(),
+            kappa,
+            tau: vec![0.0; s.len()],
+            points_m: vec![[0.0; 3]; s.len()],
+            active_start: 90,
+            energy: Default::default(),
+            degraded: false,
+        }
+    }
+
+    #[test]
+    fn profile_energy_matches_analytic() {
+        let p = ShapeProfile::from_estimate(&estimate(2.0, 10.0), &elastic(), 0.01).unwrap();
+        assert_eq!(p.cells.len(), 100);
+        assert_eq!(p.n_active, 10);
+        // 1/2 EI k^2 L: active 0.5*0.01*100*0.1 = 0.05, shaft 0.5*0.05*4*0.9 = 0.09 (the
+        // cell straddling the boundary interpolates).
+        let e = p.energy();
+        assert!((e - 0.14).abs() < 0.015, "{e}");
+    }
+
+    #[test]
+    fn follow_the_leader_moves_the_active_bend_into_the_shaft() {
+        let p = ShapeProfile::from_estimate(&estimate(0.0, 10.0), &elastic(), 0.01).unwrap();
+        let m = EnergyModel { profile: &p, passive: &p.cells };
+        let sa = p.active_vec();
+        let (e0, _) = m.energy(&sa, 0.0, None);
+        // Insert 5 cm: five passive cells copy the active bend kappa = 10 (shaft EI 0.05):
+        // extra energy 0.5*0.05*100*0.05 = 0.125 J.
+        let mut g = vec![0.0; sa.len()];
+        let (e1, dl) = m.energy(&sa, 0.05, Some(&mut g));
+        assert!((e1 - e0 - 0.125).abs() < 0.01, "{e0} {e1}");
+        assert!(dl.is_finite());
+        // Gradient check against finite differences.
+        for r in [0usize, 3 * 9, 3 * 9 + 1] {
+            let mut sp = sa.clone();
+            sp[r] += 1e-6;
+            let (ep, _) = m.energy(&sp, 0.05, None);
+            assert!(((ep - e1) / 1e-6 - g[r]).abs() < 1e-3, "row {r}: {} vs {}", (ep - e1) / 1e-6, g[r]);
+        }
+        // dE/dL against a central difference inside one interpolation segment.
+        let (_, dl) = m.energy(&sa, 0.0525, None);
+        let (ea, _) = m.energy(&sa, 0.0526, None);
+        let (eb, _) = m.energy(&sa, 0.0524, None);
+        let fd = (ea - eb) / 0.0002;
+        assert!((fd - dl).abs() < 1e-6 * fd.abs().max(1.0) + 1e-6, "{fd} vs {dl}");
+        assert!(dl > 0.0, "inserting into the bend region raises the energy: {dl}");
+    }
+
+    #[test]
+    fn kalman_prediction_follows_the_leader() {
+        let p = ShapeProfile::from_estimate(&estimate(0.0, 10.0), &elastic(), 0.01).unwrap();
+        let mut k = PassiveKalman::new(&p, 1e-4, 1e-2);
+        k.predict(0.03, 0.01);
+        // Cells 10..12 (just proximal of the active part) now carry the bend.
+        assert!((k.x[11][0] - 10.0).abs() < 1e-9 && k.x[14][0].abs() < 1e-9, "{:?}", &k.x[8..15]);
+    }
+}
