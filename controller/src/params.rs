@@ -169,7 +169,7 @@ impl Default for NavigatorParams {
             weight_leak: 0.0,
             weight_bound: 100.0,
             pinv_sigma_min: 0.05,
-            explore_sigma: 0.05,
+            explore_sigma: 0.15,
             explore_amplitude: 0.3,
             explore_period_s: 2.0,
             default_dt_s: 1.0 / 30.0,
