@@ -1,0 +1,240 @@
+//! Tests of the MPC (eq. visOpti, section III.C) and of the shape/energy prediction on a canned
+//! shape sequence (not the twin).
+
+mod common;
+
+use common::*;
+use endotwin_controller::adaptive::{AdaptGains, ImageJacobianNet};
+use endotwin_controller::mpc::{self, MpcParams, MpcProblem, ShapeTerm};
+use endotwin_controller::rbf::RbfBasis;
+use endotwin_controller::shape::{ElasticEnergy, ElasticModel, ShapeEstimate};
+use endotwin_controller::shape_predict::{ShapePredictor, ShapeProfile};
+use endotwin_controller::{FeatureObservation, Law, Method, NavigatorParams};
+use endotwin_hal::Stamp;
+
+/// A small deterministic generator (tests only).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+    fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.next()
+    }
+}
+
+fn elastic() -> ElasticModel {
+    ElasticModel { active_bending_stiffness_nm2: 0.01, shaft_bending_stiffness_nm2: 0.05, torsional_stiffness_nm2: 0.02, active_length_m: 0.12, sensed_length_m: 1.0 }
+}
+
+/// The canned shape plant: nodes every 1 cm over 1 m, active part the distal 12 cm with
+/// kappa = [3 + 6 q1, 6 q2] 1/m (and a twist 2 q1 rad/m), the shaft a fixed gentle S-bend.
+fn shape_at(q: [f64; 3], t_ns: u64) -> ShapeEstimate {
+    let s: Vec<f64> = (0..=100).map(|i| i as f64 * 0.01).collect();
+    let kappa = s.iter().map(|&s| if s >= 0.88 { [3.0 + 6.0 * q[0], 6.0 * q[1]] } else { [2.0 * (std::f64::consts::TAU * s / 0.5).sin(), 0.5] }).collect();
+    let tau = s.iter().map(|&s| if s >= 0.88 { 2.0 * q[0] } else { 0.0 }).collect();
+    ShapeEstimate { stamp: Stamp::new(t_ns, 0), s_m: s.clone(), kappa, tau, points_m: vec![[0.0; 3]; s.len()], active_start: 88, energy: ElasticEnergy::default(), degraded: false }
+}
+
+fn basis() -> RbfBasis {
+    let l = limits();
+    RbfBasis::new(9, 0.6, [l.position_min[0], l.position_min[1]], [l.position_max[0], l.position_max[1]])
+}
+
+/// Trains a shape predictor on 20 s of the canned sequence with a Lissajous motion of q1, q2
+/// (mu_y = 0.2, Gamma^-1 = 30 I: with the paper's I the weights move about 15 % in 20 s);
+/// returns it and the shape flow errors per step.
+fn trained_predictor() -> (ShapePredictor, Vec<f64>) {
+    let vmax = limits().velocity_max;
+    let gains = AdaptGains { mu_e: 0.01, mu_y: 0.2, gamma_inv: 30.0, leak: 0.0, bound: 1e6 };
+    let q0 = [0.0, 0.0, 0.2];
+    let p0 = ShapeProfile::from_estimate(&shape_at(q0, 0), &elastic(), 0.01).unwrap();
+    let mut sp = ShapePredictor::new(p0, basis(), q0, 0, 1e-2, 0.25);
+    let mut errs = Vec::new();
+    for k in 1..=600u64 {
+        let t = k as f64 / 30.0;
+        let q = [0.4 * (1.1 * t).sin(), 0.4 * (0.7 * t).cos() - 0.4, 0.2];
+        let t_ns = k * 33_333_333;
+        let prof = ShapeProfile::from_estimate(&shape_at(q, t_ns), &elastic(), 0.01).unwrap();
+        let ob = sp.observe(prof, q, t_ns, vmax, &gains);
+        errs.push(ob.flow_error_norm.unwrap());
+    }
+    (sp, errs)
+}
+
+#[test]
+fn shape_flow_prediction_error_converges() {
+    let (_, errs) = trained_predictor();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (first, last) = (mean(&errs[..60]), mean(&errs[540..]));
+    // The shape flow error's mean over the last 2 s is below 25 % of the first 2 s.
+    assert!(first > 1.0 && last < 0.25 * first, "shape flow error {first} -> {last}");
+}
+
+fn image_net(j: [[f64; 3]; 2]) -> ImageJacobianNet {
+    ImageJacobianNet::new(basis(), Some(j))
+}
+
+#[test]
+fn every_solution_satisfies_insertion_and_limits() {
+    let l = limits();
+    let (sp, _) = trained_predictor();
+    let sa = sp.profile.active_vec();
+    let mut rng = Lcg(7);
+    let params = MpcParams::default();
+    let mut solved = 0;
+    for case in 0..60 {
+        let j = [[rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-0.5, 0.5)], [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-0.5, 0.5)]];
+        let net = image_net(j);
+        // Positions anywhere inside, often close to a limit.
+        let mut q = [0.0; 3];
+        for a in 0..3 {
+            q[a] = match case % 3 {
+                0 => rng.range(l.position_min[a], l.position_max[a]),
+                1 => l.position_max[a] - rng.range(0.0, 0.02),
+                _ => l.position_min[a] + rng.range(0.0, 0.02),
+            };
+        }
+        let p = MpcProblem {
+            dt_s: 1.0 / 30.0,
+            e_n: [rng.range(-0.9, 0.9), rng.range(-0.9, 0.9)],
+            q,
+            vmax: l.velocity_max,
+            qmin: l.position_min,
+            qmax: l.position_max,
+            u3_ref: if case % 5 == 0 { 0.0 } else { rng.range(0.0, 1.0) },
+            u_prev: [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(0.0, 1.0)],
+            image: &net,
+            shape: if case % 2 == 0 { Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: &sa }) } else { None },
+        };
+        let Ok(sol) = mpc::solve(&p, &params, None, [0.0; 3]) else { continue };
+        solved += 1;
+        assert_eq!(sol.u.len(), params.horizon + 1);
+        let mut qk = q;
+        for u in &sol.u {
+            assert!(u.iter().all(|v| v.is_finite()));
+            assert!(u[2] >= 0.0 && u[2] <= p.u3_ref + 1e-12, "qdot_3 >= 0 and <= policy: {u:?}");
+            assert!(u[0].abs() <= 1.0 && u[1].abs() <= 1.0, "speed limits: {u:?}");
+            for a in 0..3 {
+                qk[a] += l.velocity_max[a] * u[a] * p.dt_s;
+                assert!(qk[a] <= l.position_max[a] + 1e-6 && qk[a] >= l.position_min[a] - 1e-6, "case {case}: axis {a} leaves its range: {}", qk[a]);
+            }
+        }
+    }
+    assert!(solved >= 55, "only {solved} of 60 solved");
+}
+
+#[test]
+fn zero_lambda_reduces_the_combined_mpc_to_the_visual_mpc() {
+    let l = limits();
+    let (sp, _) = trained_predictor();
+    let sa = sp.profile.active_vec();
+    let net = image_net([[0.15, 0.9, 0.1], [0.9, -0.1, -0.05]]);
+    let base = MpcProblem {
+        dt_s: 1.0 / 30.0,
+        e_n: [0.3, -0.25],
+        q: [0.1, -0.3, 0.2],
+        vmax: l.velocity_max,
+        qmin: l.position_min,
+        qmax: l.position_max,
+        u3_ref: 1.0,
+        u_prev: [0.0; 3],
+        image: &net,
+        shape: None,
+    };
+    let visual = mpc::solve(&base, &MpcParams::default(), None, [0.0; 3]).unwrap();
+    let with_shape = MpcProblem { shape: Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: &sa }), ..base };
+    let zero = MpcParams { lambda_scale: 0.0, ..MpcParams::default() };
+    let combined0 = mpc::solve(&with_shape, &zero, None, [0.0; 3]).unwrap();
+    assert_eq!(visual.u, combined0.u);
+    assert_eq!(combined0.energy_cost, 0.0);
+    // And with the paper's lambda the solution differs (the energy term is active).
+    let combined = mpc::solve(&with_shape, &MpcParams::default(), None, [0.0; 3]).unwrap();
+    let diff: f64 = combined.u.iter().zip(&visual.u).map(|(a, b)| (0..3).map(|i| (a[i] - b[i]).abs()).sum::<f64>()).sum();
+    assert!(diff > 1e-3, "{diff}");
+}
+
+#[test]
+fn planning_predicts_a_smaller_energy_flow_than_no_planning() {
+    let l = limits();
+    let (sp, _) = trained_predictor();
+    let sa = sp.profile.active_vec();
+    let net = image_net([[0.15, 0.9, 0.1], [0.9, -0.1, -0.05]]);
+    let mut checked = 0;
+    for (e_n, q) in [([0.3, -0.25], [0.1, -0.3, 0.2]), ([-0.4, 0.2], [-0.2, 0.1, 0.2]), ([0.1, 0.4], [0.3, 0.3, 0.2])] {
+        let p = MpcProblem {
+            dt_s: 1.0 / 30.0,
+            e_n,
+            q,
+            vmax: l.velocity_max,
+            qmin: l.position_min,
+            qmax: l.position_max,
+            u3_ref: 1.0,
+            u_prev: [0.0; 3],
+            image: &net,
+            shape: Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: &sa }),
+        };
+        let planning = mpc::solve(&p, &MpcParams::default(), None, [0.0; 3]).unwrap();
+        let no_planning = mpc::solve(&p, &MpcParams { lambda_scale: 0.0, ..MpcParams::default() }, None, [0.0; 3]).unwrap();
+        assert_eq!(planning.predicted_energy_j.len(), 22);
+        assert_eq!(no_planning.predicted_energy_j.len(), 22);
+        let (fp, fv) = (planning.energy_flow_j(), no_planning.energy_flow_j());
+        assert!(fp < fv, "e_n {e_n:?}: planning flow {fp} J vs no-planning {fv} J");
+        // The weighted energy-flow cost of eq. (combined) is smaller too.
+        let w = |s: &mpc::MpcSolution| s.predicted_energy_j.windows(2).enumerate().map(|(k, w)| (w[1] - w[0]).powi(2) / 2f64.powi(k as i32 + 1)).sum::<f64>();
+        assert!(w(&planning) < w(&no_planning));
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+}
+
+fn shape_navigator(method: Method, extra: impl FnOnce(&mut NavigatorParams)) -> endotwin_controller::Navigator {
+    let mut p = NavigatorParams { method, initial_jacobian: Some([[0.15, 0.9, 0.1], [0.9, -0.1, -0.05]]), ..params() };
+    extra(&mut p);
+    let mut nav = navigator(p);
+    nav.set_elastic_model(elastic());
+    nav
+}
+
+#[test]
+fn navigator_reports_energies_and_shape_flow() {
+    let mut nav = shape_navigator(Method::Planning, |_| {});
+    let mut plant = Plant::new([0.3, -0.2], [0.0, 0.0, 0.2]);
+    let mut last = None;
+    for k in 0..60 {
+        let shape = shape_at(plant.q, plant.t_ns);
+        let s = nav.step_feature(Stamp::new(plant.t_ns, 0), &plant.motors(), Some(plant.observe()), Some(&shape));
+        assert!(s.command.is_finite() && limits().admits(&s.command.velocity) && s.command.velocity[2] >= 0.0);
+        if k > 0 {
+            let t = &s.telemetry;
+            assert_eq!(t.law, Law::Mpc);
+            assert!(t.energy_measured_j.is_some() && t.energy_predicted_j.is_some() && t.shape_flow_error.is_some());
+            assert!(t.energy_flow_predicted_j.is_some() && t.mpc_cost.is_some() && t.mpc_iterations > 0 && t.solve_time_s.is_some());
+            assert!(t.deterministic().solve_time_s.is_none());
+        }
+        plant.advance(s.command.velocity, 1.0 / 30.0);
+        last = Some(s);
+    }
+    // One-step energy prediction error is small relative to the energy.
+    let t = last.unwrap().telemetry;
+    let (m, p) = (t.energy_measured_j.unwrap(), t.energy_predicted_j.unwrap());
+    assert!((m - p).abs() < 0.05 * m, "measured {m} J, predicted {p} J");
+}
+
+#[test]
+fn solver_failure_falls_back_to_the_velocity_law() {
+    let mut nav = shape_navigator(Method::Planning, |p| p.solver_max_iter = 1);
+    let plant = Plant::new([0.3, -0.2], [0.0, 0.0, 0.2]);
+    let obs: FeatureObservation = plant.observe();
+    let s = nav.step_feature(Stamp::new(0, 0), &plant.motors(), Some(obs), None);
+    assert_eq!(s.telemetry.law, Law::Fallback);
+    assert!(s.telemetry.fallback.as_deref().unwrap_or("").contains("clarabel"), "{:?}", s.telemetry.fallback);
+    assert!(s.command.is_finite() && limits().admits(&s.command.velocity) && s.command.velocity[2] >= 0.0);
+    // The fallback command is the velocity law's.
+    let mut vl = shape_navigator(Method::NoPlanning, |p| p.vision_law = endotwin_controller::VisionLaw::VelocityLaw);
+    let r = vl.step_feature(Stamp::new(0, 0), &plant.motors(), Some(obs), None);
+    assert_eq!(r.telemetry.law, Law::VelocityLaw);
+    assert_eq!(r.command.velocity, s.command.velocity);
+    assert!(s.command.velocity.iter().any(|v| v.abs() > 1e-3));
+}
