@@ -33,7 +33,11 @@
 //! first-order expansion E_bar_k + G_k (U - U_bar) (Gauss-Newton on the energy-flow term). The
 //! first nominal is the previous step's solution shifted by one stage (the warm start); each
 //! solution becomes the next nominal, until the change is below `sqp_tol` or `sqp_iters` QPs
-//! have run.
+//! have run. The default `sqp_iters = 1` is the real-time iteration scheme: one QP per control
+//! step, so the sequence of QPs runs across steps, each linearised about the previous step's
+//! solution (2 QPs per step roughly double the solve time; see `benches/mpc.rs`). clarabel is
+//! an interior-point solver and takes no primal warm start; the warm start is the
+//! linearisation point.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
@@ -68,6 +72,10 @@ pub struct MpcParams {
     pub sqp_tol: f64,
     /// Interior-point iteration limit of one QP.
     pub solver_max_iter: u32,
+    /// clarabel's absolute and relative gap and feasibility tolerances.
+    pub solver_tol: f64,
+    /// Whether clarabel equilibrates (rescales) the problem data.
+    pub solver_equilibrate: bool,
 }
 
 impl Default for MpcParams {
@@ -80,9 +88,11 @@ impl Default for MpcParams {
             insertion_weight: 0.05,
             effort_weight: 0.02,
             smooth_weight: 1e-3,
-            sqp_iters: 3,
+            sqp_iters: 1,
             sqp_tol: 1e-3,
             solver_max_iter: 60,
+            solver_tol: 1e-6,
+            solver_equilibrate: true,
         }
     }
 }
@@ -264,19 +274,16 @@ pub fn solve(p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fall
     let pp = MpcProblem { shape, ..*p };
     let mut iterations = 0u32;
     let mut qps = 0;
-    let mut last = None;
     for _ in 0..params.sqp_iters.max(1) {
         let (sol, it) = solve_qp(&pp, params, &nominal, u3_ref)?;
         iterations += it;
         qps += 1;
         let change = sol.iter().zip(&nominal).flat_map(|(a, b)| (0..3).map(move |i| (a[i] - b[i]).abs())).fold(0.0, f64::max);
         nominal = sol;
-        last = Some(());
         if change < params.sqp_tol {
             break;
         }
     }
-    let _ = last;
     // Evaluate the paper's cost on the nonlinear rollout of the solution.
     let ro = rollout(&pp, &nominal, false);
     let image_cost: f64 = ro.e.iter().enumerate().map(|(k, e)| params.eta(k) * (e[0] * e[0] + e[1] * e[1])).sum();
@@ -441,7 +448,18 @@ fn solve_qp(p: &MpcProblem, params: &MpcParams, nominal: &[[f64; 3]], u3_ref: f6
         return Err(MpcError::NonFinite);
     }
     let pmat = CscMatrix::new_from_triplets(nv, nv, pr, pc, pvals);
-    let settings = DefaultSettings::<f64> { verbose: false, max_iter: params.solver_max_iter, presolve_enable: false, ..DefaultSettings::default() };
+    let tol = if params.solver_tol.is_finite() && params.solver_tol > 0.0 { params.solver_tol } else { 1e-7 };
+    let settings = DefaultSettings::<f64> {
+        verbose: false,
+        max_iter: params.solver_max_iter,
+        presolve_enable: false,
+        equilibrate_enable: params.solver_equilibrate,
+        tol_gap_abs: tol,
+        tol_gap_rel: tol,
+        tol_feas: tol,
+        tol_ktratio: tol.sqrt().min(1e-6),
+        ..DefaultSettings::default()
+    };
     let cones = [SupportedConeT::NonnegativeConeT(m)];
     let mut solver = DefaultSolver::new(&pmat, &qv, &amat, &bv, &cones, settings).map_err(|e| MpcError::Setup(e.to_string()))?;
     solver.solve();

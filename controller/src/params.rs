@@ -140,6 +140,10 @@ pub struct NavigatorParams {
     pub sqp_tol: f64,
     /// MPC: interior-point iteration limit per QP.
     pub solver_max_iter: u32,
+    /// MPC: clarabel's gap and feasibility tolerances.
+    pub solver_tol: f64,
+    /// MPC: whether clarabel equilibrates the problem data.
+    pub solver_equilibrate: bool,
     /// Shape grid cell length for the shape predictor, in m.
     pub shape_cell_m: f64,
     /// Kalman process variance per shape prediction, in (1/m)^2.
@@ -177,9 +181,11 @@ impl Default for NavigatorParams {
             insertion_weight: 0.05,
             effort_weight: 0.02,
             smooth_weight: 1e-3,
-            sqp_iters: 3,
+            sqp_iters: 1,
             sqp_tol: 1e-3,
             solver_max_iter: 60,
+            solver_tol: 1e-6,
+            solver_equilibrate: true,
             shape_cell_m: 0.01,
             shape_process_var: 1e-2,
             shape_measurement_var: 0.25,
@@ -202,6 +208,8 @@ impl NavigatorParams {
             sqp_iters: self.sqp_iters,
             sqp_tol: self.sqp_tol,
             solver_max_iter: self.solver_max_iter,
+            solver_tol: self.solver_tol,
+            solver_equilibrate: self.solver_equilibrate,
         }
     }
 
@@ -234,6 +242,7 @@ impl NavigatorParams {
         pos("default_dt_s", self.default_dt_s)?;
         pos("energy_scale_j", self.energy_scale_j)?;
         pos("shape_cell_m", self.shape_cell_m)?;
+        pos("solver_tol", self.solver_tol)?;
         pos("shape_process_var", self.shape_process_var)?;
         pos("shape_measurement_var", self.shape_measurement_var)?;
         let nonneg = |name: &str, v: f64| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(format!("controller.{name} must be non-negative and finite, got {v}")) };
