@@ -1,7 +1,7 @@
 //! Gaussian radial basis functions theta(q) for the adaptive networks (paper eq. visJnn and
 //! the shape networks of eq. fbgCons1; section IV.A: xi = 9 neurons).
 //!
-//! The paper takes the centres and widths from its reference [lu2022robust] without printing
+//! The paper takes the centres and widths from its reference lu2022robust without printing
 //! them. Ours, documented:
 //!
 //! * Input: the deflection motor positions q' = [q1, q2], normalised to z = (q' - mid) / half,
