@@ -238,3 +238,82 @@ fn solver_failure_falls_back_to_the_velocity_law() {
     assert_eq!(r.command.velocity, s.command.velocity);
     assert!(s.command.velocity.iter().any(|v| v.abs() > 1e-3));
 }
+
+/// A shape sensor that reads the canned plant's shape from a shared cell (the seam of
+/// `Navigator::with_shape_sensor`).
+struct CannedSensor(std::rc::Rc<std::cell::Cell<[f64; 3]>>);
+impl endotwin_controller::ShapeSensor for CannedSensor {
+    fn update(&mut self, sample: &endotwin_hal::FbgSample) -> Option<ShapeEstimate> {
+        Some(shape_at(self.0.get(), sample.stamp.t_ns))
+    }
+}
+
+#[test]
+fn shape_sensor_seam_feeds_the_planner() {
+    let q = std::rc::Rc::new(std::cell::Cell::new([0.0, 0.0, 0.2]));
+    let p = NavigatorParams { method: Method::Planning, initial_jacobian: Some([[0.15, 0.9, 0.1], [0.9, -0.1, -0.05]]), ..params() };
+    let mut nav = endotwin_controller::Navigator::new(p, limits(), Box::new(NoDepth)).unwrap().with_shape_sensor(Box::new(CannedSensor(q.clone())), elastic());
+    let mut plant = Plant::new([0.3, -0.2], [0.0, 0.0, 0.2]);
+    for k in 0..10u64 {
+        q.set(plant.q);
+        let fbg = endotwin_hal::FbgSample { stamp: Stamp::new(plant.t_ns, k), n_cores: 4, n_gratings: 1, wavelength_nm: vec![1550.0; 4], valid: vec![true; 4] };
+        let frame = endotwin_hal::SensorFrame { stamp: Stamp::new(plant.t_ns, k), camera: None, fbg: Some(fbg), motors: plant.motors() };
+        // No camera: feed the feature through step_feature first, then the FBG through step.
+        let _ = nav.step_feature(Stamp::new(plant.t_ns, k), &plant.motors(), Some(plant.observe()), None);
+        plant.t_ns += 16_666_667;
+        let frame = endotwin_hal::SensorFrame { stamp: Stamp::new(plant.t_ns, k), ..frame };
+        let s = nav.step(&frame);
+        assert!(s.telemetry.energy_measured_j.is_some(), "step {k}: the sensor was not used");
+        assert!(s.command.is_finite() && limits().admits(&s.command.velocity));
+        plant.advance(s.command.velocity, 1.0 / 60.0);
+    }
+}
+
+#[test]
+fn faulted_or_non_finite_motors_stop() {
+    let mut nav = shape_navigator(Method::Planning, |_| {});
+    let plant = Plant::new([0.3, -0.2], [0.0, 0.0, 0.2]);
+    let mut m = plant.motors();
+    m.faults[2].stalled = true;
+    let s = nav.step_feature(Stamp::new(0, 0), &m, Some(plant.observe()), None);
+    assert_eq!((s.command.velocity, s.telemetry.law), ([0.0; 3], Law::Stop));
+    let mut m = plant.motors();
+    m.position[0] = f64::NAN;
+    let s = nav.step_feature(Stamp::new(33_333_333, 1), &m, Some(plant.observe()), Some(&shape_at([f64::NAN, 0.0, 0.2], 33_333_333)));
+    assert_eq!(s.command.velocity, [0.0; 3]);
+    // Back to normal: it steers again.
+    let s = nav.step_feature(Stamp::new(66_666_667, 2), &plant.motors(), Some(plant.observe()), None);
+    assert!(s.command.velocity.iter().any(|v| v.abs() > 1e-4) && s.command.is_finite());
+}
+
+#[test]
+fn closed_loop_planning_uses_less_energy_flow_than_no_planning() {
+    // Same plant, same start; the measured energy flow sum |E(t+1) - E(t)| over 20 s.
+    // Gamma^-1 = 30 I so the shape Jacobian is learned within the run.
+    let flow = |method: Method| {
+        let mut nav = shape_navigator(method, |p| p.gamma_w_inv = 30.0);
+        let mut plant = Plant::new([0.35, -0.3], [0.0, 0.0, 0.2]);
+        let mut prev: Option<f64> = None;
+        let mut total = 0.0;
+        let mut e_end = 0.0;
+        for _ in 0..600 {
+            let shape = shape_at(plant.q, plant.t_ns);
+            let s = nav.step_feature(Stamp::new(plant.t_ns, 0), &plant.motors(), Some(plant.observe()), Some(&shape));
+            let e = s.telemetry.energy_measured_j.unwrap();
+            if let Some(p) = prev {
+                total += (e - p).abs();
+            }
+            prev = Some(e);
+            e_end = s.telemetry.e_norm.map(|v| v[0].hypot(v[1])).unwrap_or(1.0);
+            plant.advance(s.command.velocity, 1.0 / 30.0);
+        }
+        (total, e_end)
+    };
+    let (fp, ep) = flow(Method::Planning);
+    let (fv, ev) = flow(Method::NoPlanning);
+    eprintln!("energy flow: planning {fp} J (|e| {ep}), no-planning {fv} J (|e| {ev})");
+    // Planning: at least 20 % less energy flow; it pays with a slower centring (the energy
+    // term resists deflection), yet both end centred within 5 % of the half-width.
+    assert!(fp < 0.8 * fv, "planning {fp} J vs no-planning {fv} J");
+    assert!(ep < 0.05 && ev < 0.05, "both centre the lumen: {ep} {ev}");
+}
