@@ -117,6 +117,29 @@ impl ShapeProfile {
     }
 }
 
+/// The block sizes of eq. fbgCons2 at one prediction step, in cells (fractional: the shift
+/// is interpolated between cells).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FollowSizes {
+    /// m_i: cells inserted during this step (q3dot dt / ds).
+    pub m_i: f64,
+    /// m_o = m_a - m_i, in cells of the active part (the distal cells that stay active).
+    pub m_o: f64,
+    /// m_f: cells of the follow-the-leader part s_f after this step (total insertion since t,
+    /// capped by the passive length).
+    pub m_f: f64,
+}
+
+impl FollowSizes {
+    /// Sizes for a step inserting `step_m` after a total insertion `before_m` since time t, on
+    /// a grid of `ds_m` cells with `n_active` active and `n_passive` passive cells.
+    pub fn new(step_m: f64, before_m: f64, ds_m: f64, n_active: usize, n_passive: usize) -> Self {
+        let m_i = (step_m.max(0.0) / ds_m).min(n_active as f64);
+        let m_f = ((before_m.max(0.0) + step_m.max(0.0)) / ds_m).min(n_passive as f64);
+        Self { m_i, m_o: n_active as f64 - m_i, m_f }
+    }
+}
+
 /// Shifts a tip-indexed profile by an insertion of `shift_m` (follow-the-leader, eq.
 /// fbgCons2): cell n takes the value at cell position n - shift / ds (linear interpolation;
 /// positions before the tip take the tip's value).
@@ -447,6 +470,14 @@ mod tests {
         let fd = (ea - eb) / 0.0002;
         assert!((fd - dl).abs() < 1e-6 * fd.abs().max(1.0) + 1e-6, "{fd} vs {dl}");
         assert!(dl > 0.0, "inserting into the bend region raises the energy: {dl}");
+    }
+
+    #[test]
+    fn follow_sizes_of_eq_fbgcons2() {
+        let f = FollowSizes::new(0.02, 0.03, 0.01, 12, 88);
+        assert!((f.m_i - 2.0).abs() < 1e-12 && (f.m_o - 10.0).abs() < 1e-12 && (f.m_f - 5.0).abs() < 1e-12);
+        let f = FollowSizes::new(-1.0, 2.0, 0.01, 12, 88);
+        assert_eq!((f.m_i, f.m_f), (0.0, 88.0));
     }
 
     #[test]
