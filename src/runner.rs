@@ -251,7 +251,10 @@ mod tests {
 
     fn setup() -> (MockPlant, Navigator, LoopConfig) {
         let limits = MotorLimits { position_min: [-1.0, -1.0, 0.0], position_max: [1.0, 1.0, 1.0], velocity_max: [0.5, 0.5, 0.01] };
-        let nav = Navigator::new(NavigatorParams::default(), limits.clone(), Box::new(DarkIsDeep), [[0.0, 0.2], [0.2, 0.0]]).unwrap();
+        // The mock's image Jacobian in the controller's units (image half-widths per second at
+        // full motor speed): du/dq2 = 40 px/rad / 16 px x 0.5 rad/s = 1.25, likewise dv/dq1.
+        let params = NavigatorParams { initial_jacobian: Some([[0.0, 1.25, 0.0], [1.25, 0.0, 0.0]]), ..Default::default() };
+        let nav = Navigator::new(params, limits.clone(), Box::new(DarkIsDeep)).unwrap();
         let plant = MockPlant { t_ns: 0, q: [0.0; 3], v: [0.0; 3], halted: false, commands: vec![] };
         (plant, nav, LoopConfig { period_ns: 33_333_333, time_limit_ns: 5_000_000_000, limits })
     }
