@@ -14,10 +14,12 @@
 //! * [`navigator`]: the [`Navigator`] that runs one control step per [`endotwin_hal::SensorFrame`].
 //! * [`params`]: the controller's parameters with the paper's defaults.
 //! * [`shape`]: the shape estimate (from the FBG fibre) and elastic energy.
+//! * [`fbg`]: FBG proprioception: wavelengths to curvature, torsion, 3-D shape and energy.
 
 #![warn(missing_docs)]
 
 pub mod depth;
+pub mod fbg;
 pub mod navigator;
 pub mod params;
 pub mod roi;
