@@ -3,18 +3,24 @@
 //!
 //! # Process model
 //!
-//! Each grating j carries the state `x_j = [kappa1, kappa2, tau]` (1/m, 1/m, rad/m) with a
-//! random-walk process model, `x_j(t + dt) = x_j(t) + w`, `w ~ N(0, Q dt)`,
-//! `Q = diag(q_kappa^2, q_kappa^2, q_tau^2)`. The shape of an endoscope changes by actuation
-//! and contact at rates nobody knows in advance, so the filter assumes no dynamics and lets
-//! the process noise say how fast curvature and torsion may wander: curvature is measured
-//! well (about 0.02 1/m at 1 pm) and gets a large `q_kappa`, so it follows the fibre with
-//! almost no lag; torsion is measured poorly (about 2.5 rad/m per grating at 1 pm, see
-//! `strain`) and gets a small `q_tau`, so it is averaged over many samples.
+//! Each grating j carries the state `x_j = [kappa1, kappa2, tau, dtau/dt]` (1/m, 1/m, rad/m,
+//! rad/m/s). The shape of an endoscope changes by actuation and contact at rates nobody
+//! knows in advance, so the model is the simplest that matches the two very different
+//! measurement qualities:
 //!
-//! The state prediction of this model is the identity on the mean (and `P + Q dt` on the
-//! covariance); [`super::FbgShapeSensor::predict`] combines it with the follow-the-leader
-//! shift of the paper's eq. (fbgCons2) for the passive part.
+//! * curvature: random walk, `kappa(t + dt) = kappa(t) + w`, `var w = q_kappa^2 dt`. Curvature
+//!   is measured well (about 0.02 1/m per grating at 1 pm) and `q_kappa` is large, so it follows
+//!   the fibre with almost no lag;
+//! * torsion: constant rate (white-noise acceleration), `tau(t + dt) = tau + dt dtau/dt`, with
+//!   `Q = q_a^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]] + diag(q_tau^2 dt, 0)`. Torsion is measured
+//!   poorly (about 2.5 rad/m per grating and sample at 1 pm, see `strain`) and must be averaged
+//!   over many samples; a random walk slow enough for that lags behind any real change, while
+//!   the constant-rate model averages a still torsion for long and tracks a drifting one
+//!   without a steady lag.
+//!
+//! The state prediction of this model ([`GratingFilter::predicted`]) is used by
+//! [`super::FbgShapeSensor::predict`] together with the follow-the-leader shift of the
+//! paper's eq. (fbgCons2) for the passive part.
 //!
 //! # Measurement and gating
 //!
@@ -25,7 +31,7 @@
 //! `max_rejections` consecutive rejections the filter re-initialises from the measurement (a
 //! real, fast change of shape rather than an outlier).
 
-use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix3, Matrix4, Vector2, Vector3, Vector4};
 
 /// A measurement of one grating's state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,13 +67,24 @@ pub enum UpdateOutcome {
     Missing,
 }
 
+/// Process noise intensities of the filter (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProcessNoise {
+    /// Random walk of each curvature component, (1/m)/sqrt(s).
+    pub kappa: f64,
+    /// Random walk of the torsion itself, (rad/m)/sqrt(s).
+    pub tau: f64,
+    /// White-noise acceleration of the torsion, (rad/m)/s^1.5.
+    pub tau_accel: f64,
+}
+
 /// The filter of one grating.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GratingFilter {
-    /// State `[kappa1, kappa2, tau]`.
-    pub x: Vector3<f64>,
+    /// State `[kappa1, kappa2, tau, dtau/dt]`.
+    pub x: Vector4<f64>,
     /// State covariance.
-    pub p: Matrix3<f64>,
+    pub p: Matrix4<f64>,
     /// Whether the state has been initialised from a measurement.
     pub initialised: bool,
     /// Consecutive gated measurements.
@@ -76,6 +93,8 @@ pub struct GratingFilter {
 
 /// Prior variance of an unobserved torsion, (rad/m)^2.
 const TAU_PRIOR_VAR: f64 = 100.0;
+/// Prior variance of the torsion rate at initialisation, (rad/m/s)^2.
+const TAU_RATE_PRIOR_VAR: f64 = 1.0;
 
 /// Chi-square gate for `dof` degrees of freedom at the one-sided normal quantile `z`
 /// (Wilson-Hilferty approximation: 16.5 for 3 dof at z = 3.09, exact 16.27).
@@ -87,34 +106,70 @@ pub fn chi2_gate(dof: usize, z: f64) -> f64 {
 
 impl Default for GratingFilter {
     fn default() -> Self {
-        Self { x: Vector3::zeros(), p: Matrix3::identity() * TAU_PRIOR_VAR, initialised: false, rejections: 0 }
+        Self { x: Vector4::zeros(), p: Matrix4::identity() * TAU_PRIOR_VAR, initialised: false, rejections: 0 }
     }
 }
 
+/// The transition matrix over `dt` seconds.
+fn transition(dt: f64) -> Matrix4<f64> {
+    let mut f = Matrix4::identity();
+    f[(2, 3)] = dt;
+    f
+}
+
+/// The process noise covariance over `dt` seconds.
+pub fn process_covariance(q: &ProcessNoise, dt: f64) -> Matrix4<f64> {
+    let mut m = Matrix4::zeros();
+    m[(0, 0)] = q.kappa * q.kappa * dt;
+    m[(1, 1)] = m[(0, 0)];
+    let a = q.tau_accel * q.tau_accel;
+    m[(2, 2)] = a * dt * dt * dt / 3.0 + q.tau * q.tau * dt;
+    m[(2, 3)] = a * dt * dt / 2.0;
+    m[(3, 2)] = m[(2, 3)];
+    m[(3, 3)] = a * dt;
+    m
+}
+
 impl GratingFilter {
-    /// Time update of the random walk: `P += Q dt` (the mean is unchanged).
-    pub fn predict(&mut self, q_dt: &Matrix3<f64>) {
+    /// The current `[kappa1, kappa2, tau]`.
+    pub fn fields(&self) -> Vector3<f64> {
+        Vector3::new(self.x[0], self.x[1], self.x[2])
+    }
+
+    /// The state mean predicted `dt` seconds ahead (no update): `[kappa1, kappa2, tau + dt dtau/dt]`.
+    pub fn predicted(&self, dt: f64) -> Vector3<f64> {
+        Vector3::new(self.x[0], self.x[1], self.x[2] + dt * self.x[3])
+    }
+
+    /// Time update: `x = F x`, `P = F P F' + Q`.
+    pub fn predict(&mut self, dt: f64, q: &ProcessNoise) {
         if self.initialised {
-            self.p += q_dt;
+            let f = transition(dt);
+            self.x = f * self.x;
+            self.p = f * self.p * f.transpose() + process_covariance(q, dt);
         }
     }
 
     fn init(&mut self, m: &GratingMeasurement) {
+        let (tau, tau_var, rate, rate_var) = if self.initialised {
+            (self.x[2], self.p[(2, 2)], self.x[3], self.p[(3, 3)])
+        } else {
+            (0.0, TAU_PRIOR_VAR, 0.0, TAU_RATE_PRIOR_VAR)
+        };
+        self.p = Matrix4::zeros();
         match *m {
             GratingMeasurement::Full { z, r } => {
-                self.x = z;
-                self.p = r;
+                self.x = Vector4::new(z.x, z.y, z.z, rate);
+                self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
             }
             GratingMeasurement::Curvature { z, r } => {
-                let tau = if self.initialised { self.x.z } else { 0.0 };
-                let tau_var = if self.initialised { self.p[(2, 2)] } else { TAU_PRIOR_VAR };
-                self.x = Vector3::new(z.x, z.y, tau);
-                self.p = Matrix3::zeros();
+                self.x = Vector4::new(z.x, z.y, tau, rate);
                 self.p.fixed_view_mut::<2, 2>(0, 0).copy_from(&r);
                 self.p[(2, 2)] = tau_var;
             }
             GratingMeasurement::None => return,
         }
+        self.p[(3, 3)] = rate_var;
         self.initialised = true;
         self.rejections = 0;
     }
@@ -131,17 +186,20 @@ impl GratingFilter {
         }
         let accepted = match *m {
             GratingMeasurement::Full { z, r } => {
-                let s = self.p + r;
+                let s = self.p.fixed_view::<3, 3>(0, 0).into_owned() + r;
                 let Some(s_inv) = s.try_inverse() else { return UpdateOutcome::Missing };
-                let nu = z - self.x;
+                let nu = z - self.x.fixed_rows::<3>(0).into_owned();
                 if nu.dot(&(s_inv * nu)) > gates[2] {
                     false
                 } else {
-                    let k = self.p * s_inv;
+                    let pht = self.p.fixed_view::<4, 3>(0, 0).into_owned();
+                    let k = pht * s_inv;
                     self.x += k * nu;
-                    let i_k = Matrix3::identity() - k;
+                    let mut h = nalgebra::Matrix3x4::zeros();
+                    h.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+                    let i_kh = Matrix4::identity() - k * h;
                     // Joseph form keeps P symmetric and positive.
-                    self.p = i_k * self.p * i_k.transpose() + k * r * k.transpose();
+                    self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
                     true
                 }
             }
@@ -152,13 +210,13 @@ impl GratingFilter {
                 if nu.dot(&(s_inv * nu)) > gates[1] {
                     false
                 } else {
-                    let pht = self.p.fixed_view::<3, 2>(0, 0).into_owned();
+                    let pht = self.p.fixed_view::<4, 2>(0, 0).into_owned();
                     let k = pht * s_inv;
                     self.x += k * nu;
-                    let mut h = nalgebra::Matrix2x3::zeros();
+                    let mut h = nalgebra::Matrix2x4::zeros();
                     h[(0, 0)] = 1.0;
                     h[(1, 1)] = 1.0;
-                    let i_kh = Matrix3::identity() - k * h;
+                    let i_kh = Matrix4::identity() - k * h;
                     self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
                     true
                 }
@@ -188,36 +246,51 @@ mod tests {
     fn static_state_is_averaged_and_outliers_gated() {
         let mut f = GratingFilter::default();
         let r = Matrix3::identity() * 1.0;
-        let q = Matrix3::identity() * 1e-4;
+        let q = ProcessNoise { kappa: 0.1, tau: 0.1, tau_accel: 0.1 };
         let gates = [chi2_gate(1, 3.09), chi2_gate(2, 3.09), chi2_gate(3, 3.09)];
         assert!((gates[2] - 16.27).abs() < 0.5);
         let truth = Vector3::new(1.0, -2.0, 0.5);
         // Deterministic +-1 "noise".
         for i in 0..400 {
             let sgn = if i % 2 == 0 { 1.0 } else { -1.0 };
-            f.predict(&q);
+            f.predict(0.01, &q);
             let z = truth + Vector3::new(sgn, -sgn, sgn);
             assert_ne!(f.update(&GratingMeasurement::Full { z, r }, &gates, 3), UpdateOutcome::Reinitialised);
         }
-        assert!((f.x - truth).norm() < 0.1, "{:?}", f.x);
+        assert!((f.fields() - truth).norm() < 0.1, "{:?}", f.x);
         // One wild outlier is gated.
-        f.predict(&q);
+        f.predict(0.01, &q);
         let out = f.update(&GratingMeasurement::Full { z: truth + Vector3::new(50.0, 0.0, 0.0), r }, &gates, 3);
         assert_eq!(out, UpdateOutcome::Gated);
-        assert!((f.x - truth).norm() < 0.1);
+        assert!((f.fields() - truth).norm() < 0.1);
         // Persistent change: re-initialise after 3 rejections.
         let new = truth + Vector3::new(50.0, 0.0, 0.0);
         let mut last = UpdateOutcome::Accepted;
         for _ in 0..2 {
-            f.predict(&q);
+            f.predict(0.01, &q);
             last = f.update(&GratingMeasurement::Full { z: new, r }, &gates, 3);
         }
         assert_eq!(last, UpdateOutcome::Reinitialised);
-        assert!((f.x - new).norm() < 1e-12);
+        assert!((f.fields() - new).norm() < 1e-12);
         // Curvature-only keeps the torsion.
-        f.predict(&q);
-        let tau = f.x.z;
+        f.predict(0.01, &q);
+        let tau = f.x[2];
         f.update(&GratingMeasurement::Curvature { z: Vector2::new(new.x, new.y), r: Matrix2::identity() }, &gates, 3);
-        assert!((f.x.z - tau).abs() < 1e-9);
+        assert!((f.x[2] - tau).abs() < 1e-9);
+    }
+
+    #[test]
+    fn torsion_ramp_is_tracked_without_steady_lag() {
+        let mut f = GratingFilter::default();
+        let r = Matrix3::identity() * 1e-4;
+        let q = ProcessNoise { kappa: 1.0, tau: 0.01, tau_accel: 0.5 };
+        let gates = [1e9; 3];
+        for i in 0..2000 {
+            let t = i as f64 * 0.01;
+            f.predict(0.01, &q);
+            f.update(&GratingMeasurement::Full { z: Vector3::new(0.0, 0.0, 0.3 * t), r }, &gates, 3);
+        }
+        assert!((f.x[2] - 0.3 * 19.99).abs() < 1e-3 && (f.x[3] - 0.3).abs() < 1e-2, "{:?}", f.x);
+        assert!((f.predicted(1.0).z - 0.3 * 20.99).abs() < 2e-2);
     }
 }

@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use energy::energy;
-pub use kalman::{GratingFilter, GratingMeasurement, UpdateOutcome};
+pub use kalman::{GratingFilter, GratingMeasurement, ProcessNoise, UpdateOutcome};
 pub use reconstruct::{frame_step, integrate_frames, interp};
 
 use crate::shape::{ElasticModel, ShapeEstimate};
@@ -48,6 +48,9 @@ pub struct FbgFilterParams {
     pub kappa_process_per_m_sqrt_s: f64,
     /// Random-walk intensity of the torsion, in (rad/m)/sqrt(s).
     pub tau_process_rad_per_m_sqrt_s: f64,
+    /// White-noise acceleration intensity of the torsion (constant-rate model), in
+    /// (rad/m)/s^1.5.
+    pub tau_accel_rad_per_m_s15: f64,
     /// Outlier gate as a one-sided normal quantile (3.09 = 99.9 %), turned into a chi-square
     /// threshold for the measurement's degrees of freedom.
     pub gate_sigma: f64,
@@ -68,7 +71,8 @@ impl Default for FbgFilterParams {
         Self {
             wavelength_noise_pm: 1.0,
             kappa_process_per_m_sqrt_s: 5.0,
-            tau_process_rad_per_m_sqrt_s: 0.5,
+            tau_process_rad_per_m_sqrt_s: 0.05,
+            tau_accel_rad_per_m_s15: 1.0,
             gate_sigma: 3.09,
             max_rejections: 5,
             tau_window_gratings: 5,
@@ -252,6 +256,7 @@ impl FbgShapeSensor {
         pos("wavelength_noise_pm", params.wavelength_noise_pm)?;
         pos("kappa_process_per_m_sqrt_s", params.kappa_process_per_m_sqrt_s)?;
         pos("tau_process_rad_per_m_sqrt_s", params.tau_process_rad_per_m_sqrt_s)?;
+        pos("tau_accel_rad_per_m_s15", params.tau_accel_rad_per_m_s15)?;
         pos("gate_sigma", params.gate_sigma)?;
         pos("nominal_dt_s", params.nominal_dt_s)?;
         if params.tau_window_gratings == 0 || params.tau_window_gratings % 2 == 0 {
@@ -385,10 +390,9 @@ impl FbgShapeSensor {
             _ => self.params.nominal_dt_s,
         };
         self.last_stamp = Some(sample.stamp);
-        let qk = self.params.kappa_process_per_m_sqrt_s.powi(2) * dt;
-        let qt = self.params.tau_process_rad_per_m_sqrt_s.powi(2) * dt;
-        let q_dt = Matrix3::from_diagonal(&Vector3::new(qk, qk, qt));
+        let q = ProcessNoise { kappa: self.params.kappa_process_per_m_sqrt_s, tau: self.params.tau_process_rad_per_m_sqrt_s, tau_accel: self.params.tau_accel_rad_per_m_s15 };
         let mut report = FbgUpdateReport::default();
+        let spin = self.cal.spin_rad_per_m;
 
         // 1-2: strain and least squares per grating.
         for j in 0..ng {
@@ -414,11 +418,12 @@ impl FbgShapeSensor {
                 for c in 0..nc {
                     z += g.gain[c] * self.y[c];
                 }
+                z.z = strain::torsion_from_linear(z.z, spin);
                 GratingMeasurement::Full { z, r: g.cov }
             } else {
                 match solve_rows(&g.rows, &g.weights, &self.y, &self.usable, None) {
                     GratingMeasurement::None => {
-                        let tau_prior = if self.filters[j].initialised { self.filters[j].x.z } else { 0.0 };
+                        let tau_prior = if self.filters[j].initialised { self.filters[j].predicted(dt).z } else { 0.0 };
                         let m = solve_rows(&g.rows, &g.weights, &self.y, &self.usable, Some(tau_prior));
                         match m {
                             GratingMeasurement::Curvature { .. } => report.curvature_only += 1,
@@ -426,7 +431,11 @@ impl FbgShapeSensor {
                         }
                         m
                     }
-                    full => full,
+                    GratingMeasurement::Full { mut z, r } => {
+                        z.z = strain::torsion_from_linear(z.z, spin);
+                        GratingMeasurement::Full { z, r }
+                    }
+                    other => other,
                 }
             };
             self.meas[j] = m;
@@ -455,8 +464,11 @@ impl FbgShapeSensor {
                     }
                     if k > 1 {
                         z.z = sum / k as f64;
-                        // Averaging k independent values: variance sum / k^2.
-                        r[(2, 2)] = var / (k * k) as f64;
+                        // R keeps the single-grating variance (the mean of theirs): the
+                        // windowed errors of neighbours are correlated, and the integral of the
+                        // torsion along the fibre (the twist that moves the shape) is no better
+                        // known after smoothing, so the temporal averaging must stay as long.
+                        r[(2, 2)] = var / k as f64;
                         r[(0, 2)] = 0.0;
                         r[(1, 2)] = 0.0;
                         r[(2, 0)] = 0.0;
@@ -469,7 +481,7 @@ impl FbgShapeSensor {
         // 4: Kalman filter per grating.
         for j in 0..ng {
             let f = &mut self.filters[j];
-            f.predict(&q_dt);
+            f.predict(dt, &q);
             match f.update(&self.meas[j], &self.gates, self.params.max_rejections) {
                 UpdateOutcome::Accepted => {}
                 UpdateOutcome::Gated => report.gated += 1,
@@ -484,8 +496,8 @@ impl FbgShapeSensor {
         self.report = report;
 
         // 5-6: fields at the nodes, frames, shape, energy.
-        let kappa_g: Vec<[f64; 2]> = self.filters.iter().map(|f| [f.x.x, f.x.y]).collect();
-        let tau_g: Vec<f64> = self.filters.iter().map(|f| f.x.z).collect();
+        let kappa_g: Vec<[f64; 2]> = self.filters.iter().map(|f| [f.x[0], f.x[1]]).collect();
+        let tau_g: Vec<f64> = self.filters.iter().map(|f| f.x[2]).collect();
         let est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded() || self.filters.iter().any(|f| !f.initialised));
         self.last_estimate = Some(est.clone());
         Ok(est)
@@ -508,33 +520,40 @@ impl FbgShapeSensor {
     /// Predicts the shape `steps` samples ahead, `dt_s` apart, while the scope is inserted by
     /// `insertion_per_step_m` per step (paper eq. fbgCons2 and the text around it).
     ///
-    /// Process model: the Kalman state prediction of the random walk ([`kalman`]) keeps the
-    /// curvature/torsion field in the material frame; with insertion, the passive part follows
-    /// the leader, so the field at arc length s of the passive part at step k+1 is the field at
-    /// `s + insertion_per_step_m` at step k (the shift matrix of eq. fbgCons2, continuous in s),
-    /// fed at the active/passive boundary by the active part. The active part is held at its
-    /// current estimate: the planner predicts it with the learned shape Jacobian, eq. fbgCons1.
-    /// Each predicted estimate has its shape and energy; its stamp advances by `dt_s`. Returns
-    /// an empty vector before the first update.
+    /// Process model: each grating's Kalman state is predicted `(k + 1) dt_s` ahead
+    /// ([`GratingFilter::predicted`]: curvature held, torsion at its estimated rate; see
+    /// [`kalman`]). With insertion the passive part follows the leader: the field at arc
+    /// length s of the passive part at step k is the predicted field at
+    /// `s + (k + 1) insertion_per_step_m` (the shift matrix of eq. fbgCons2, continuous in s),
+    /// fed across the active/passive boundary by the active part. The active part itself is the
+    /// filter's prediction; the planner replaces it with eq. fbgCons1 (learned shape Jacobian).
+    /// Each predicted estimate carries its shape and energy, and its stamp advances by `dt_s`.
+    /// Returns an empty vector before the first update.
     pub fn predict(&self, steps: usize, dt_s: f64, insertion_per_step_m: f64) -> Vec<ShapeEstimate> {
         let Some(cur) = &self.last_estimate else { return Vec::new() };
-        let dt_ns = Stamp::ns_from_seconds(dt_s);
+        let dt = if dt_s.is_finite() && dt_s > 0.0 { dt_s } else { 0.0 };
+        let dt_ns = Stamp::ns_from_seconds(dt);
         let delta = if insertion_per_step_m.is_finite() { insertion_per_step_m.max(0.0) } else { 0.0 };
-        let mut kappa = cur.kappa.clone();
-        let mut tau = cur.tau.clone();
-        let mut out = Vec::with_capacity(steps);
+        let gs = &self.cal.grating_s_m;
         let a = self.active_start;
+        let mut out = Vec::with_capacity(steps);
         for k in 0..steps {
+            let ahead = (k + 1) as f64;
+            let pred: Vec<Vector3<f64>> = self.filters.iter().map(|f| f.predicted(ahead * dt)).collect();
+            let kg: Vec<[f64; 2]> = pred.iter().map(|v| [v.x, v.y]).collect();
+            let tg: Vec<f64> = pred.iter().map(|v| v.z).collect();
+            let kn: Vec<[f64; 2]> = self.nodes_s.iter().map(|&s| interp(gs, &kg, s)).collect();
+            let tn: Vec<f64> = self.nodes_s.iter().map(|&s| interp(gs, &tg, s)).collect();
+            let (mut kappa, mut tau) = (kn.clone(), tn.clone());
             if delta > 0.0 {
-                let (pk, pt) = (kappa.clone(), tau.clone());
                 for i in 0..a {
-                    let s = self.nodes_s[i] + delta;
-                    kappa[i] = interp(&self.nodes_s, &pk, s);
-                    tau[i] = interp(&self.nodes_s, &pt, s);
+                    let s = self.nodes_s[i] + ahead * delta;
+                    kappa[i] = interp(&self.nodes_s, &kn, s);
+                    tau[i] = interp(&self.nodes_s, &tn, s);
                 }
             }
             let stamp = Stamp::new(cur.stamp.t_ns + dt_ns * (k as u64 + 1), cur.stamp.seq + k as u64 + 1);
-            out.push(self.estimate_from_nodes(stamp, kappa.clone(), tau.clone(), cur.degraded));
+            out.push(self.estimate_from_nodes(stamp, kappa, tau, cur.degraded));
         }
         out
     }

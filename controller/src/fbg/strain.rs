@@ -51,6 +51,21 @@ pub fn core_coefficients(radius_m: f64, angle_rad: f64, spin_rad_per_m: f64, s_m
     [g * radius_m * sin_t, -g * radius_m * cos_t, g * radius_m * radius_m * spin_rad_per_m, 1.0]
 }
 
+/// Torsion from the value `tau_lin` that the linear model's least squares returns, keeping
+/// the second-order geometric term: the exact core length gives `r^2 (spin tau + tau^2 / 2)`
+/// (from `|X'|^2`, see the module docs) where the linear model has `r^2 spin tau`, so
+/// `tau_lin = tau + tau^2 / (2 spin)` and `tau = -spin + sign(spin) sqrt(spin^2 + 2 spin tau_lin)`.
+/// At 3 rad/m and 50 turns/m the correction is 0.014 rad/m, enough to matter once integrated
+/// over a metre of fibre. Returns `tau_lin` unchanged for a straight fibre or out of range.
+pub fn torsion_from_linear(tau_lin: f64, spin_rad_per_m: f64) -> f64 {
+    let w = spin_rad_per_m;
+    let rad = w * w + 2.0 * w * tau_lin;
+    if w == 0.0 || !(rad > 0.0) || !rad.is_finite() {
+        return tau_lin;
+    }
+    -w + w.signum() * rad.sqrt()
+}
+
 /// The normalised shift `y = (lambda / lambda0 - 1) / (1 - p_e)` (strain plus the temperature
 /// term), from a measured and a base wavelength in nanometres.
 pub fn normalised_shift(wavelength_nm: f64, base_wavelength_nm: f64, photoelastic: f64) -> f64 {
@@ -92,5 +107,15 @@ mod tests {
         let y = normalised_shift(1550.0 * (1.0 + 0.78 * 1e-4), 1550.0, 0.22);
         assert!((y - 1e-4).abs() < 1e-15);
         assert!((shift_sigma(1.0, 1530.0, 0.22) - 8.38e-7).abs() < 1e-9);
+    }
+
+    #[test]
+    fn second_order_torsion_inverts() {
+        for w in [314.159, -314.159] {
+            let tau = 3.0;
+            let lin = tau + tau * tau / (2.0 * w);
+            assert!((torsion_from_linear(lin, w) - tau).abs() < 1e-12);
+        }
+        assert_eq!(torsion_from_linear(2.0, 0.0), 2.0);
     }
 }

@@ -1,5 +1,5 @@
-//! Unit tests of the FBG shape sensor on synthetic samples (linear core model written out
-//! here independently of `strain::core_coefficients`).
+//! Unit tests of the FBG shape sensor on synthetic samples (core model with the second-order
+//! twist term written out here independently of `strain::core_coefficients`).
 
 use super::*;
 use endotwin_hal::CoreSpec;
@@ -35,7 +35,7 @@ fn sample(cal: &FbgCalibration, f: impl Fn(f64) -> (f64, f64, f64), ea: f64, dt:
         for c in &cal.cores {
             let th = c.angle_rad + cal.spin_rad_per_m * s;
             let r = c.radius_m;
-            let eps = (r * (k1 * th.sin() - k2 * th.cos()) + r * r * cal.spin_rad_per_m * tau) / (1.0 + r * r * cal.spin_rad_per_m.powi(2)) + ea;
+            let eps = (r * (k1 * th.sin() - k2 * th.cos()) + r * r * (cal.spin_rad_per_m * tau + 0.5 * tau * tau)) / (1.0 + r * r * cal.spin_rad_per_m.powi(2)) + ea;
             w.push(1530.0 * (1.0 + (1.0 - cal.photoelastic) * eps + cal.thermal_per_k * dt));
         }
     }
