@@ -133,3 +133,78 @@ fn validation_meets_the_goals_at_1_khz() {
     println!("s-shape 1 kHz: {}", serde_json::to_string(&r).unwrap());
     assert!(r.noisy_meets_goals, "{:?}", r.noisy);
 }
+
+/// Torsion is recoverable at 1 pm, but only by averaging: per grating and sample it is known
+/// to about 2.5 rad/m; after 3 s at 100 Hz the filtered estimate is within a few tenths.
+#[test]
+fn noisy_helix_torsion_after_filtering() {
+    let (k, tau) = (4.0, 3.0);
+    let truth = AnalyticShape::Helix { kappa: k, tau }.frame(1.0, 501, 0, &model());
+    let mut fibre = FibreModel::new(&FibreConfig::default(), 1.0, 0.12).unwrap();
+    let mut sensor = FbgShapeSensor::new(fibre.calibration().clone(), model(), FbgFilterParams::default()).unwrap();
+    let mut rng = SimRng::new(11).fork("fbg");
+    let mut est = None;
+    for i in 0..300u64 {
+        let s = fibre.sample(Stamp::new(i * 10_000_000, i), &truth.strain, 0.0, &mut rng);
+        est = Some(sensor.update(&s).unwrap());
+    }
+    let est = est.unwrap();
+    let n = est.tau.len() as f64;
+    let mean_tau = est.tau.iter().sum::<f64>() / n;
+    let rms_tau = (est.tau.iter().map(|t| (t - tau).powi(2)).sum::<f64>() / n).sqrt();
+    let rms_kappa = (est.kappa.iter().map(|v| v[0].powi(2) + (v[1] - k).powi(2)).sum::<f64>() / n).sqrt();
+    println!("mean tau {mean_tau:.3}, rms tau error {rms_tau:.3} rad/m, rms kappa error {rms_kappa:.4} 1/m");
+    assert!((mean_tau - tau).abs() < 0.05, "mean tau {mean_tau}");
+    assert!(rms_tau < 0.3, "rms tau error {rms_tau}");
+    // |delta kappa| over both components: sqrt(2) x 0.0196 1/m per grating at 1 pm, unfiltered.
+    assert!(rms_kappa < 0.04, "rms kappa error {rms_kappa}");
+}
+
+/// Dropped gratings: every estimate is flagged degraded, the shape stays close (the missing
+/// gratings are bridged by interpolation of their neighbours).
+#[test]
+fn dropped_gratings_are_bridged_and_flagged() {
+    let m = model();
+    let cfg = FibreConfig { dropped_gratings: vec![10, 50, 51, 95], ..Default::default() };
+    let shape = AnalyticShape::SShape { amplitude_per_m: 3.0, tip_bend_per_m: 10.0, tau_rad_per_m: 1.0, active_length_m: 0.12 };
+    let frames = shape.sequence(1.0, 300, 100.0, &m);
+    let r = validate_fbg(&cfg, &m, &FbgFilterParams::default(), &frames, &FbgValidationOptions::default()).unwrap();
+    assert_eq!(r.noisy.degraded_frames, r.noisy.frames);
+    assert_eq!(r.clean.degraded_frames, r.clean.frames);
+    assert!(r.clean.tip_error_pct_mean < 0.2, "{:?}", r.clean);
+    assert!(r.noisy.tip_error_pct_mean < 2.0, "{:?}", r.noisy);
+}
+
+#[test]
+fn validation_input_errors() {
+    let m = model();
+    let cfg = FibreConfig::default();
+    let p = FbgFilterParams::default();
+    assert!(validate_fbg(&cfg, &m, &p, &[], &FbgValidationOptions::default()).is_err());
+    let mut f = AnalyticShape::Straight.frame(1.0, 11, 0, &m);
+    f.points_base_m.pop();
+    let e = validate_fbg(&cfg, &m, &p, &[f], &FbgValidationOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("frame 0"), "{e}");
+}
+
+/// `FbgTruthFrame::from_scope_truth` moves the joint points into the base frame.
+#[test]
+fn scope_truth_points_are_expressed_in_the_base_frame() {
+    use endotwin_sim::fibre::FbgTruthFrame;
+    use endotwin_sim::truth::{RodStrain, ScopeTruth};
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    let base = Isometry3::from_parts(Translation3::new(1.0, 2.0, 3.0), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2));
+    // Straight rod along the base's z axis, which is world -y after the rotation about x.
+    let truth = ScopeTruth {
+        base,
+        strain: (0..3).map(|i| RodStrain { s_m: 0.5 * i as f64, ..Default::default() }).collect(),
+        joint_points_m: (0..3).map(|i| [1.0, 2.0 - 0.5 * i as f64, 3.0]).collect(),
+        bending_energy_j: 0.0,
+        torsion_energy_j: 0.0,
+        ..Default::default()
+    };
+    let f = FbgTruthFrame::from_scope_truth(&truth, 0.0);
+    for (i, p) in f.points_base_m.iter().enumerate() {
+        assert!(dist_mm(*p, [0.0, 0.0, 0.5 * i as f64]) < 1e-9, "{p:?}");
+    }
+}

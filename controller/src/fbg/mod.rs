@@ -60,6 +60,10 @@ pub struct FbgFilterParams {
     /// Number of neighbouring gratings (odd, 1 = none) over which the torsion measurement is
     /// averaged before filtering.
     pub tau_window_gratings: usize,
+    /// Samples a grating without any usable peak carries its own filter prediction; after
+    /// more than this many in a row (or if it never had a measurement) its curvature and
+    /// torsion are interpolated along the arc length from the nearest measured gratings.
+    pub max_carry_samples: u32,
     /// Integration sub-steps per node interval.
     pub integration_substeps: usize,
     /// Time step assumed for the first sample or when stamps do not advance, in seconds.
@@ -76,6 +80,7 @@ impl Default for FbgFilterParams {
             gate_sigma: 3.09,
             max_rejections: 5,
             tau_window_gratings: 5,
+            max_carry_samples: 50,
             integration_substeps: 2,
             nominal_dt_s: 0.01,
         }
@@ -125,12 +130,15 @@ pub struct FbgUpdateReport {
     pub gated: usize,
     /// Gratings whose filter restarted after repeated gating.
     pub reinitialised: usize,
+    /// Gratings bridged by interpolation from their neighbours (never measured, or missing
+    /// for longer than `max_carry_samples`).
+    pub bridged: usize,
 }
 
 impl FbgUpdateReport {
     /// Whether anything was bridged, gated or missing.
     pub fn degraded(&self) -> bool {
-        self.unusable_peaks + self.curvature_only + self.missing + self.gated + self.reinitialised > 0
+        self.unusable_peaks + self.curvature_only + self.missing + self.gated + self.reinitialised + self.bridged > 0
     }
 }
 
@@ -155,6 +163,10 @@ pub struct FbgShapeSensor {
     params: FbgFilterParams,
     ls: Vec<GratingLs>,
     filters: Vec<GratingFilter>,
+    /// Consecutive samples without any measurement, per grating.
+    missing_run: Vec<u32>,
+    /// Gratings interpolated from their neighbours in the last update.
+    bridged: Vec<bool>,
     gates: [f64; 3],
     /// Output nodes: 0, the gratings, the active/passive boundary, the tip.
     nodes_s: Vec<f64>,
@@ -323,6 +335,8 @@ impl FbgShapeSensor {
         let ng = cal.n_gratings();
         Ok(Self {
             filters: vec![GratingFilter::default(); ng],
+            missing_run: vec![0; ng],
+            bridged: vec![true; ng],
             ls,
             gates,
             nodes_s,
@@ -372,6 +386,8 @@ impl FbgShapeSensor {
     /// Forgets the filter state (the next sample initialises it again).
     pub fn reset(&mut self) {
         self.filters.iter_mut().for_each(|f| *f = GratingFilter::default());
+        self.missing_run.iter_mut().for_each(|r| *r = 0);
+        self.bridged.iter_mut().for_each(|b| *b = true);
         self.last_stamp = None;
         self.last_estimate = None;
     }
@@ -493,14 +509,57 @@ impl FbgShapeSensor {
                 }
             }
         }
+        // Gratings to bridge from their neighbours.
+        for j in 0..ng {
+            if matches!(self.meas[j], GratingMeasurement::None) {
+                self.missing_run[j] = self.missing_run[j].saturating_add(1);
+            } else {
+                self.missing_run[j] = 0;
+            }
+        }
+        for j in 0..ng {
+            self.bridged[j] = !self.filters[j].initialised || self.missing_run[j] > self.params.max_carry_samples;
+        }
+        report.bridged = self.bridged.iter().filter(|b| **b).count();
+        let (kappa_g, tau_g) = self.grating_fields(0.0);
         self.report = report;
 
         // 5-6: fields at the nodes, frames, shape, energy.
-        let kappa_g: Vec<[f64; 2]> = self.filters.iter().map(|f| [f.x[0], f.x[1]]).collect();
-        let tau_g: Vec<f64> = self.filters.iter().map(|f| f.x[2]).collect();
-        let est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded() || self.filters.iter().any(|f| !f.initialised));
+        let est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded());
         self.last_estimate = Some(est.clone());
         Ok(est)
+    }
+
+    /// Per-grating curvature and torsion predicted `ahead_s` seconds ahead (0: the current
+    /// estimate), with bridged gratings interpolated along s from the others (zero when none
+    /// is measured).
+    fn grating_fields(&self, ahead_s: f64) -> (Vec<[f64; 2]>, Vec<f64>) {
+        let ng = self.filters.len();
+        let mut good_s = Vec::with_capacity(ng);
+        let mut good = Vec::with_capacity(ng);
+        for j in 0..ng {
+            if !self.bridged[j] {
+                let v = self.filters[j].predicted(ahead_s);
+                good_s.push(self.cal.grating_s_m[j]);
+                good.push([v.x, v.y, v.z]);
+            }
+        }
+        let mut kappa = Vec::with_capacity(ng);
+        let mut tau = Vec::with_capacity(ng);
+        let mut gi = 0;
+        for j in 0..ng {
+            let v = if !self.bridged[j] {
+                gi += 1;
+                good[gi - 1]
+            } else if good.is_empty() {
+                [0.0; 3]
+            } else {
+                interp(&good_s, &good, self.cal.grating_s_m[j])
+            };
+            kappa.push([v[0], v[1]]);
+            tau.push(v[2]);
+        }
+        (kappa, tau)
     }
 
     /// Builds the estimate from per-grating fields: interpolation to the nodes, frames, energy.
@@ -539,9 +598,7 @@ impl FbgShapeSensor {
         let mut out = Vec::with_capacity(steps);
         for k in 0..steps {
             let ahead = (k + 1) as f64;
-            let pred: Vec<Vector3<f64>> = self.filters.iter().map(|f| f.predicted(ahead * dt)).collect();
-            let kg: Vec<[f64; 2]> = pred.iter().map(|v| [v.x, v.y]).collect();
-            let tg: Vec<f64> = pred.iter().map(|v| v.z).collect();
+            let (kg, tg) = self.grating_fields(ahead * dt);
             let kn: Vec<[f64; 2]> = self.nodes_s.iter().map(|&s| interp(gs, &kg, s)).collect();
             let tn: Vec<f64> = self.nodes_s.iter().map(|&s| interp(gs, &tg, s)).collect();
             let (mut kappa, mut tau) = (kn.clone(), tn.clone());

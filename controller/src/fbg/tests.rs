@@ -166,3 +166,28 @@ fn bad_params_and_model_are_errors() {
     let e = FbgShapeSensor::new(c, m, FbgFilterParams::default()).unwrap_err();
     assert!(matches!(e, FbgError::ModelMismatch { field: "active_length_m", .. }));
 }
+
+#[test]
+fn never_measured_grating_is_bridged_from_its_neighbours() {
+    let c = cal(314.159);
+    let p = FbgFilterParams { max_carry_samples: 2, ..clean_params() };
+    let mut sensor = FbgShapeSensor::new(c.clone(), model(), p).unwrap();
+    let f = |s: f64| (3.0 * s, -1.0, 0.5);
+    for k in 0..5u64 {
+        let mut smp = sample(&c, f, 0.0, 0.0, k * 10_000_000);
+        for cc in 0..4 {
+            smp.valid[10 * 4 + cc] = false;
+            if k >= 1 {
+                // Grating 60 goes dark after the first sample: carried for 2 samples, then bridged.
+                smp.valid[60 * 4 + cc] = false;
+            }
+        }
+        let est = sensor.update(&smp).unwrap();
+        let r = sensor.last_report();
+        assert!(est.degraded);
+        assert_eq!(r.bridged, if k >= 3 { 2 } else { 1 }, "sample {k}: {r:?}");
+        // Linear field: interpolation from the neighbours is exact.
+        let i = est.s_m.iter().position(|&s| (s - 0.105).abs() < 1e-9).unwrap();
+        assert!((est.kappa[i][0] - 0.315).abs() < 1e-6 && (est.tau[i] - 0.5).abs() < 1e-6, "{:?}", est.kappa[i]);
+    }
+}
