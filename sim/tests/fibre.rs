@@ -6,7 +6,7 @@ use endotwin_controller::fbg::{FbgFilterParams, FbgShapeSensor};
 use endotwin_controller::shape::ElasticModel;
 use endotwin_hal::Stamp;
 use endotwin_sim::config::FibreConfig;
-use endotwin_sim::fibre::{validate_fbg, AnalyticShape, FbgValidationOptions, FibreModel};
+use endotwin_sim::fibre::{validate_fbg, validate_fbg_analytic, AnalyticShape, FbgValidationOptions, FibreModel};
 use endotwin_sim::rng::SimRng;
 
 fn model() -> ElasticModel {
@@ -207,4 +207,18 @@ fn scope_truth_points_are_expressed_in_the_base_frame() {
     for (i, p) in f.points_base_m.iter().enumerate() {
         assert!(dist_mm(*p, [0.0, 0.0, 0.5 * i as f64]) < 1e-9, "{p:?}");
     }
+}
+
+#[test]
+fn analytic_suite_runs_and_serialises() {
+    let m = model();
+    let cfg = FibreConfig::default();
+    let opts = FbgValidationOptions { seed: 3, warmup_frames: 50 };
+    let reports = validate_fbg_analytic(&cfg, &m, &FbgFilterParams::default(), &opts, 1.0).unwrap();
+    assert_eq!(reports.len(), 4);
+    let json = serde_json::to_string(&reports).unwrap();
+    assert!(json.contains("\"shape\":\"helix\"") && json.contains("tip_error_pct_mean"));
+    assert!(reports.iter().all(|r| r.report.clean.tip_error_pct_mean < 0.1));
+    let bad = FibreConfig { rate_hz: 0.0, ..Default::default() };
+    assert!(validate_fbg_analytic(&bad, &m, &FbgFilterParams::default(), &opts, 1.0).is_err());
 }

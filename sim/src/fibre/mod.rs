@@ -52,7 +52,10 @@ use crate::config::FibreConfig;
 use crate::rng::SimRng;
 use crate::truth::RodStrain;
 
-pub use validate::{validate_fbg, AnalyticShape, FbgErrorStats, FbgTruthFrame, FbgValidationOptions, FbgValidationReport};
+pub use validate::{
+    standard_shapes, validate_fbg, validate_fbg_analytic, AnalyticShape, FbgErrorStats, FbgGoals, FbgTruthFrame, FbgValidationOptions, FbgValidationReport,
+    NamedFbgReport,
+};
 
 /// Why the fibre model cannot be built (the message names the config field).
 #[derive(Debug, Clone, PartialEq, Error)]

@@ -399,3 +399,49 @@ pub fn validate_fbg(
         noisy_meets_goals,
     })
 }
+
+/// The validation of one named analytic shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NamedFbgReport {
+    /// The shape's name (`straight`, `arc`, `helix`, `s-shape`).
+    pub shape: String,
+    /// The shape's parameters.
+    pub params: AnalyticShape,
+    /// Its report.
+    pub report: FbgValidationReport,
+}
+
+/// The standard analytic shapes of the tests (straight; arc with kappa = (3, -2) 1/m; helix
+/// with kappa = 4 1/m and tau = 3 rad/m; the moving 3-D S-shape with A = 3 1/m, a 10 1/m tip
+/// bend and T = 1 rad/m), for an active length `active_m`.
+pub fn standard_shapes(active_m: f64) -> Vec<(&'static str, AnalyticShape)> {
+    vec![
+        ("straight", AnalyticShape::Straight),
+        ("arc", AnalyticShape::Arc { kappa: [3.0, -2.0] }),
+        ("helix", AnalyticShape::Helix { kappa: 4.0, tau: 3.0 }),
+        ("s-shape", AnalyticShape::SShape { amplitude_per_m: 3.0, tip_bend_per_m: 10.0, tau_rad_per_m: 1.0, active_length_m: active_m }),
+    ]
+}
+
+/// Runs [`validate_fbg`] on each of [`standard_shapes`] for `seconds` of samples at the
+/// fibre's `rate_hz` (useful for `endotwin validate fbg --json` before, or beside, the twin's
+/// own states).
+pub fn validate_fbg_analytic(
+    cfg: &FibreConfig,
+    model: &ElasticModel,
+    params: &FbgFilterParams,
+    opts: &FbgValidationOptions,
+    seconds: f64,
+) -> Result<Vec<NamedFbgReport>, FibreError> {
+    if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0) {
+        return Err(FibreError::Config { field: "rate_hz", reason: format!("must be positive, got {}", cfg.rate_hz) });
+    }
+    let n = (seconds * cfg.rate_hz).round().max(1.0) as usize;
+    standard_shapes(model.active_length_m)
+        .into_iter()
+        .map(|(name, shape)| {
+            let frames = shape.sequence(model.sensed_length_m, n, cfg.rate_hz, model);
+            Ok(NamedFbgReport { shape: name.to_string(), params: shape, report: validate_fbg(cfg, model, params, &frames, opts)? })
+        })
+        .collect()
+}
