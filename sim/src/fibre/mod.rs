@@ -34,6 +34,14 @@
 //! controller averages it over neighbouring gratings and over time. Curvature, by contrast,
 //! moves the outer cores by 42 pm per 1/m (0.02 1/m per grating at 1 pm).
 //!
+//! The torsion error that matters for the shape is its integral along the fibre (the twist
+//! of the distal material frame), and spatial smoothing cannot reduce that: with 100 gratings
+//! it is about 0.25 rad per sample and only averaging over time helps. Measured with
+//! [`validate_fbg_analytic`] (4 s, 1 s warm-up, seed 1, default filter): at 100 Hz the tip
+//! error is 0.14 % (straight), 1.1 % (arc), 1.4 % (helix, moving S-shape) of the sensed length;
+//! at 1 kHz 0.14 / 0.45 / 0.50 / 0.34 %; with 6 outer cores at 100 Hz 0.10 / 0.67 / 0.75 /
+//! 0.71 %. Energy stays within 1 % (bending 0.1 %, torsion 1-9 %).
+//!
 //! # Bragg shift and the interrogator
 //!
 //! `lambda = lambda0 (1 + (1 - p_e) eps + (alpha + xi) dT) + n`, with the common-mode
