@@ -14,6 +14,10 @@ use endotwin_controller::{Navigator, Step};
 use endotwin_hal::{Camera, DeviceError, ErrorKind, FbgInterrogator, MotorCommand, MotorLimits, Motors, SensorFrame, Stamp};
 use thiserror::Error;
 
+/// At most this many FBG samples are taken per control step (a bound on the drain loop; at
+/// 30 Hz control it admits interrogators up to 7.5 kHz).
+pub const MAX_FBG_SAMPLES_PER_STEP: usize = 256;
+
 /// A plant the runner can drive: it has the three devices and a notion of time.
 pub trait Plant: Camera + FbgInterrogator + Motors {
     /// Brings the plant to time `t` (the twin integrates its physics; the robot waits).
@@ -134,7 +138,13 @@ fn run_inner<P: Plant>(
         plant.advance_to(stamp)?;
         let motors = Motors::state(plant).map_err(device_err)?;
         let camera = Camera::grab(plant, stamp).map_err(device_err)?;
-        let fbg = FbgInterrogator::read(plant, stamp).map_err(device_err)?;
+        let mut fbg = Vec::new();
+        while let Some(sample) = FbgInterrogator::read(plant, stamp).map_err(device_err)? {
+            fbg.push(sample);
+            if fbg.len() >= MAX_FBG_SAMPLES_PER_STEP {
+                break;
+            }
+        }
         let frame = SensorFrame { stamp, camera, fbg, motors };
         let step = navigator.step(&frame);
         let safe = if frame.motors.is_finite() {
@@ -210,6 +220,7 @@ mod tests {
             Ok(None)
         }
     }
+    // (The FBG drain is exercised with the twin.)
     impl Motors for MockPlant {
         type Error = MockError;
         fn state(&mut self) -> Result<MotorState, MockError> {

@@ -376,6 +376,9 @@ impl Scenario {
                 if let Some(doc) = field_doc(&path) {
                     out.push_str(&format!("# {doc}\n"));
                 }
+                if path == "controller.vision_law" {
+                    out.push_str("# Initial image Jacobian guess [[du/dq1, du/dq2, du/dq3], [dv/dq1, ...]] in image half-widths per\n# second at full motor speed; absent = zero weights and exploration.\n# initial_jacobian = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]\n");
+                }
                 if path == "goal.time_limit_s" {
                     out.push_str("# Arc length (m) along the centreline to reach; default: the phantom's own goal.\n# progress_m = 1.0\n");
                 }
@@ -472,6 +475,28 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "controller.insertion.max_speed_m_s" => "Insertion speed when centred, m/s.",
         "controller.insertion.centred_error" => "Normalised error below which insertion runs at full speed.",
         "controller.insertion.stop_error" => "Normalised error above which insertion stops.",
+        "controller.vision_law" => "Law of no-planning: mpc (visual MPC) or velocity_law (qdot = -mu_c J^+ e).",
+        "controller.rbf_width" => "Width of the Gaussian RBFs in normalised motor coordinates (3 x 3 grid of centres).",
+        "controller.weight_leak" => "Leakage (1/s) of the adaptation towards the initial weights (0 = the paper's law).",
+        "controller.weight_bound" => "Bound on the norm of each network's weights (projection).",
+        "controller.pinv_sigma_min" => "Singular-value floor of the guarded pseudo-inverse (damped below it).",
+        "controller.explore_sigma" => "sigma_min of the learned Jacobian below which the controller explores.",
+        "controller.explore_amplitude" => "Exploration amplitude, fraction of the deflection speed limits.",
+        "controller.explore_period_s" => "Exploration dither period, s.",
+        "controller.default_dt_s" => "MPC prediction interval when the step period is unknown, s.",
+        "controller.energy_scale_j" => "MPC: energy change per step (J) costing as much as a unit normalised image error.",
+        "controller.insertion_weight" => "MPC: weight of tracking the insertion policy's speed.",
+        "controller.effort_weight" => "MPC: weight of the deflection effort.",
+        "controller.smooth_weight" => "MPC: weight of speed changes between stages.",
+        "controller.sqp_iters" => "MPC: most QPs per step (sequential linearisation).",
+        "controller.sqp_tol" => "MPC: QP sequence stops below this change of normalised speed.",
+        "controller.solver_max_iter" => "MPC: clarabel iteration limit per QP.",
+        "controller.solver_tol" => "MPC: clarabel gap and feasibility tolerances.",
+        "controller.solver_equilibrate" => "MPC: whether clarabel equilibrates the data.",
+        "controller.shape_cell_m" => "Shape predictor grid cell length, m.",
+        "controller.shape_process_var" => "Kalman process variance per shape prediction, (1/m)^2.",
+        "controller.shape_measurement_var" => "Kalman measurement variance of FBG curvature, (1/m)^2.",
+        "controller.insertion.require_jacobian" => "Hold insertion while the learned Jacobian is not yet usable.",
         "controller.roi" => "Region of interest (deepest 5 % of pixels, largest 8-connected component).",
         "controller.roi.deep_fraction" => "Fraction of pixels in the deep set.",
         "controller.roi.min_contrast" => "Minimum relative depth contrast for a lumen to count as found.",

@@ -292,9 +292,11 @@ impl Navigator {
 
     /// Runs one control step; the shape sensor (if attached) is fed the frame's FBG sample.
     pub fn step(&mut self, frame: &SensorFrame) -> Step {
-        let shape = match (&frame.fbg, self.shape_sensor.as_mut()) {
-            (Some(sample), Some(sensor)) => sensor.update(sample),
-            _ => None,
+        // Every sample since the last step goes through the filter, in order; the newest
+        // estimate is used.
+        let shape = match self.shape_sensor.as_mut() {
+            Some(sensor) => frame.fbg.iter().fold(None, |last, sample| sensor.update(sample).or(last)),
+            None => None,
         };
         self.step_with_shape(frame, shape.as_ref())
     }
@@ -582,7 +584,7 @@ mod tests {
         SensorFrame {
             stamp: Stamp::new(t, t),
             camera: Some(CameraFrame { stamp: Stamp::new(t, t), width: w, height: w, rgb: vec![0; (3 * w * w) as usize], intrinsics: k }),
-            fbg: None,
+            fbg: Vec::new(),
             motors: MotorState::at_rest(Stamp::new(t, t), [0.0, 0.0, 0.1]),
         }
     }

@@ -257,7 +257,7 @@ fn shape_sensor_seam_feeds_the_planner() {
     for k in 0..10u64 {
         q.set(plant.q);
         let fbg = endotwin_hal::FbgSample { stamp: Stamp::new(plant.t_ns, k), n_cores: 4, n_gratings: 1, wavelength_nm: vec![1550.0; 4], valid: vec![true; 4] };
-        let frame = endotwin_hal::SensorFrame { stamp: Stamp::new(plant.t_ns, k), camera: None, fbg: Some(fbg), motors: plant.motors() };
+        let frame = endotwin_hal::SensorFrame { stamp: Stamp::new(plant.t_ns, k), camera: None, fbg: vec![fbg], motors: plant.motors() };
         // No camera: feed the feature through step_feature first, then the FBG through step.
         let _ = nav.step_feature(Stamp::new(plant.t_ns, k), &plant.motors(), Some(plant.observe()), None);
         plant.t_ns += 16_666_667;

@@ -54,7 +54,8 @@ pub trait Camera {
 pub trait FbgInterrogator {
     /// The driver's error type.
     type Error: DeviceError;
-    /// Returns the newest spectrum peaks not returned before, or `None` if none is ready.
+    /// Returns the oldest spectrum peaks not returned before (the interrogator's stream, in
+    /// order), or `None` if none is ready. The runner drains it once per control step.
     fn read(&mut self, now: Stamp) -> Result<Option<FbgSample>, Self::Error>;
 }
 

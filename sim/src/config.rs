@@ -312,7 +312,7 @@ impl Default for FibreConfig {
             noise_pm: 1.0,
             temperature_drift_k_per_s: 0.0,
             dropped_gratings: Vec::new(),
-            rate_hz: 100.0,
+            rate_hz: 1000.0,
         }
     }
 }
