@@ -14,3 +14,5 @@ pub mod config;
 pub mod phantom;
 pub mod rng;
 pub mod truth;
+pub mod render;
+pub mod dataset;

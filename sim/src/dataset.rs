@@ -1,0 +1,305 @@
+//! Flythrough dataset export (`endotwin render SCENARIO --frames N --out DIR`).
+//!
+//! The camera flies along the phantom's centreline from entry to far end, at evenly spaced
+//! arc lengths, with a seeded random lateral offset (up to [`MAX_OFFSET_FRACTION`] of the
+//! local lumen radius), a random view direction (up to [`MAX_TILT_DEG`] off the centreline's
+//! tangent) and a random roll about the view axis. Written to `DIR`:
+//!
+//! * `rgb/NNNNN.png`: the RGB8 camera image.
+//! * `depth/NNNNN.png`: 16-bit greyscale PNG of the **ray distance** (not z-depth) in units of
+//!   0.1 mm (value = round(distance / 1e-4 m)), 0 = no surface; ranges beyond 6.5535 m saturate.
+//! * `frames.jsonl`: one JSON object per frame: `index`, `stamp`, `rgb`, `depth` (relative
+//!   paths), `depth_unit_m` (1e-4), `depth_kind` (`ray_distance`), `centreline_s_m`,
+//!   `world_from_camera` (`translation_m`, `rotation_xyzw` quaternion, `matrix` 4x4
+//!   row-major), `camera_convention` (OpenCV: x right, y down, z forward), `intrinsics` (the
+//!   hal `CameraIntrinsics`, fisheye) and `distortion` (`equidistant_fisheye` with k1..k4).
+//! * `summary.json`: the [`DatasetSummary`].
+//!
+//! With the pose and intrinsics, a pixel (u, v) with depth d is the world point
+//! `world_from_camera * (d * unproject(u + 0.5, v + 0.5))` (pixel centres), which lies on the
+//! mesh `endotwin phantom export` writes.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use endotwin_hal::Stamp;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::config::{CameraConfig, LightConfig};
+use crate::phantom::Phantom;
+use crate::render::{lens, AdapterDescription, RenderError, Renderer};
+use crate::rng::SimRng;
+
+/// Largest lateral offset from the centreline, as a fraction of the local radius.
+pub const MAX_OFFSET_FRACTION: f64 = 0.5;
+/// Largest angle between the view direction and the centreline's tangent, in degrees.
+pub const MAX_TILT_DEG: f64 = 35.0;
+/// Depth PNG unit, in metres (0.1 mm).
+pub const DEPTH_UNIT_M: f64 = 1e-4;
+
+/// A camera pose on the flythrough.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlyPose {
+    /// World from camera (OpenCV camera axes).
+    pub world_from_camera: Isometry3<f64>,
+    /// Arc length of the centreline point the pose was drawn at, in metres.
+    pub s_m: f64,
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetSummary {
+    /// Frames written.
+    pub frames: usize,
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// The output directory.
+    pub out: PathBuf,
+    /// The phantom's name.
+    pub phantom: String,
+    /// The seed of the poses and the sensor noise.
+    pub seed: u64,
+    /// How depth is stored: `png16`, unit 0.1 mm, ray distance, 0 = no surface.
+    pub depth_encoding: String,
+    /// The adapter that rendered.
+    pub adapter: AdapterDescription,
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> RenderError {
+    RenderError::Io { path: path.to_path_buf(), reason: e.to_string() }
+}
+
+/// Centreline arc lengths (the phantom's `s_m` if consistent, else cumulative chord lengths).
+fn arc_lengths(phantom: &Phantom) -> Result<Vec<f64>, RenderError> {
+    let pts = &phantom.centreline.points;
+    let bad = |reason: String| RenderError::BadMesh { phantom: phantom.name.clone(), reason };
+    if pts.len() < 2 {
+        return Err(bad(format!("centreline has {} points, need at least 2", pts.len())));
+    }
+    if pts.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(bad("centreline has a non-finite point".into()));
+    }
+    let s = &phantom.centreline.s_m;
+    if s.len() == pts.len() && s.windows(2).all(|w| w[1] > w[0]) {
+        return Ok(s.clone());
+    }
+    let mut acc = vec![0.0];
+    for w in pts.windows(2) {
+        let d = Vector3::from(w[1]) - Vector3::from(w[0]);
+        acc.push(acc.last().copied().unwrap_or(0.0) + d.norm());
+    }
+    if acc.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(bad("centreline has repeated points".into()));
+    }
+    Ok(acc)
+}
+
+/// Point, unit tangent and radius of the centreline at arc length `s` (linear interpolation).
+fn centreline_at(phantom: &Phantom, s_all: &[f64], s: f64) -> (Vector3<f64>, Vector3<f64>, f64) {
+    let pts = &phantom.centreline.points;
+    let i = match s_all.binary_search_by(|v| v.total_cmp(&s)) {
+        Ok(i) => i.min(pts.len() - 2),
+        Err(i) => i.saturating_sub(1).min(pts.len() - 2),
+    };
+    let (a, b) = (Vector3::from(pts[i]), Vector3::from(pts[i + 1]));
+    let f = ((s - s_all[i]) / (s_all[i + 1] - s_all[i])).clamp(0.0, 1.0);
+    let p = a + (b - a) * f;
+    // Tangent: chord over a window of about one radius, for smoothness.
+    let j0 = i.saturating_sub(2);
+    let j1 = (i + 3).min(pts.len() - 1);
+    let t = (Vector3::from(pts[j1]) - Vector3::from(pts[j0])).normalize();
+    let radii = &phantom.centreline.radius_m;
+    let r = if radii.len() == pts.len() { radii[i] + (radii[i + 1] - radii[i]) * f } else { 0.0 };
+    (p, t, r)
+}
+
+/// A rotation whose third column (camera z) is `z`, rolled by `roll` about it.
+fn look_along(z: Vector3<f64>, roll: f64) -> UnitQuaternion<f64> {
+    let helper = if z.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let x0 = helper.cross(&z).normalize();
+    let y0 = z.cross(&x0);
+    let (s, c) = roll.sin_cos();
+    let x = x0 * c + y0 * s;
+    let y = z.cross(&x);
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])))
+}
+
+/// `frames` poses along the centreline, from just past the entry to one radius before the far
+/// end. With `rng` each gets a random lateral offset, tilt and roll; without, the camera is on
+/// the centreline looking along the tangent.
+pub fn centreline_poses(phantom: &Phantom, frames: usize, mut rng: Option<&mut SimRng>) -> Result<Vec<FlyPose>, RenderError> {
+    let s_all = arc_lengths(phantom)?;
+    let total = s_all[s_all.len() - 1];
+    let (_, _, r0) = centreline_at(phantom, &s_all, total);
+    let r_end = if r0 > 0.0 { r0 } else { 0.02 };
+    let (s0, s1) = (0.05 * total, (total - 1.5 * r_end).max(0.1 * total));
+    let mut out = Vec::with_capacity(frames);
+    for i in 0..frames {
+        let s = if frames == 1 { s0 } else { s0 + (s1 - s0) * i as f64 / (frames - 1) as f64 };
+        let (p, t, r) = centreline_at(phantom, &s_all, s);
+        let (pos, dir, roll) = match rng.as_deref_mut() {
+            Some(rng) => {
+                let q = look_along(t, 0.0);
+                let (ex, ey) = (q * Vector3::x(), q * Vector3::y());
+                let a = rng.range(0.0, std::f64::consts::TAU);
+                let rad = MAX_OFFSET_FRACTION * r * rng.uniform().sqrt();
+                let pos = p + (ex * a.cos() + ey * a.sin()) * rad;
+                let tilt = MAX_TILT_DEG.to_radians() * rng.uniform().sqrt();
+                let az = rng.range(0.0, std::f64::consts::TAU);
+                let dir = (t * tilt.cos() + (ex * az.cos() + ey * az.sin()) * tilt.sin()).normalize();
+                (pos, dir, rng.range(0.0, std::f64::consts::TAU))
+            }
+            None => (p, t, 0.0),
+        };
+        out.push(FlyPose { world_from_camera: Isometry3::from_parts(Translation3::from(pos), look_along(dir, roll)), s_m: s });
+    }
+    Ok(out)
+}
+
+#[derive(Serialize)]
+struct PoseJson {
+    translation_m: [f64; 3],
+    rotation_xyzw: [f64; 4],
+    matrix: [[f64; 4]; 4],
+}
+
+#[derive(Serialize)]
+struct DistortionJson {
+    model: &'static str,
+    k: [f64; 4],
+}
+
+#[derive(Serialize)]
+struct FrameJson<'a> {
+    index: usize,
+    stamp: Stamp,
+    rgb: String,
+    depth: String,
+    depth_unit_m: f64,
+    depth_kind: &'static str,
+    centreline_s_m: f64,
+    world_from_camera: PoseJson,
+    camera_convention: &'static str,
+    intrinsics: &'a endotwin_hal::CameraIntrinsics,
+    distortion: DistortionJson,
+}
+
+fn write_png(path: &Path, width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Result<(), RenderError> {
+    let file = fs::File::create(path).map_err(|e| io_err(path, e))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    enc.set_color(color);
+    enc.set_depth(depth);
+    let mut w = enc.write_header().map_err(|e| io_err(path, e))?;
+    w.write_image_data(data).map_err(|e| io_err(path, e))?;
+    w.finish().map_err(|e| io_err(path, e))
+}
+
+/// Encodes ray distances (metres, NaN = none) as big-endian 16-bit samples in 0.1 mm.
+pub fn encode_depth_png16(depth_m: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(2 * depth_m.len());
+    for &d in depth_m {
+        let v = if d.is_finite() && d > 0.0 { (d as f64 / DEPTH_UNIT_M).round().clamp(1.0, 65535.0) as u16 } else { 0 };
+        out.extend_from_slice(&v.to_be_bytes());
+    }
+    out
+}
+
+/// Renders `frames` flythrough frames of `phantom` and writes them under `out` (see the module
+/// docs for the layout). Poses use the stream `dataset.poses`, sensor noise `camera.noise`,
+/// both forked from `seed`.
+pub fn export(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize, seed: u64, out: &Path) -> Result<DatasetSummary, RenderError> {
+    lens::intrinsics_from_config(camera)?;
+    let root = SimRng::new(seed);
+    let mut pose_rng = root.fork("dataset.poses");
+    let mut noise_rng = root.fork("camera.noise");
+    let poses = centreline_poses(phantom, frames, Some(&mut pose_rng))?;
+    let mut renderer = Renderer::new(phantom, camera, lights)?;
+    let (rgb_dir, depth_dir) = (out.join("rgb"), out.join("depth"));
+    for d in [&rgb_dir, &depth_dir] {
+        fs::create_dir_all(d).map_err(|e| io_err(d, e))?;
+    }
+    let jsonl_path = out.join("frames.jsonl");
+    let mut jsonl = std::io::BufWriter::new(fs::File::create(&jsonl_path).map_err(|e| io_err(&jsonl_path, e))?);
+    let period_ns = Stamp::ns_from_seconds(1.0 / camera.fps.max(1e-6));
+    for (i, pose) in poses.iter().enumerate() {
+        let stamp = Stamp::new(i as u64 * period_ns, i as u64);
+        let f = renderer.render(&pose.world_from_camera, stamp, &mut noise_rng)?;
+        let (rgb_rel, depth_rel) = (format!("rgb/{i:05}.png"), format!("depth/{i:05}.png"));
+        write_png(&out.join(&rgb_rel), f.frame.width, f.frame.height, png::ColorType::Rgb, png::BitDepth::Eight, &f.frame.rgb)?;
+        write_png(&out.join(&depth_rel), f.frame.width, f.frame.height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &encode_depth_png16(&f.depth_m))?;
+        let iso = &pose.world_from_camera;
+        let q = iso.rotation.quaternion();
+        let m = iso.to_homogeneous();
+        let mut matrix = [[0.0; 4]; 4];
+        for (r, row) in matrix.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = m[(r, c)];
+            }
+        }
+        let rec = FrameJson {
+            index: i,
+            stamp,
+            rgb: rgb_rel,
+            depth: depth_rel,
+            depth_unit_m: DEPTH_UNIT_M,
+            depth_kind: "ray_distance",
+            centreline_s_m: pose.s_m,
+            world_from_camera: PoseJson { translation_m: iso.translation.vector.into(), rotation_xyzw: [q.i, q.j, q.k, q.w], matrix },
+            camera_convention: "opencv: x right, y down, z forward; pixel centres at (i + 0.5, j + 0.5)",
+            intrinsics: &f.frame.intrinsics,
+            distortion: DistortionJson { model: "equidistant_fisheye", k: lens::distortion(&f.frame.intrinsics) },
+        };
+        let line = serde_json::to_string(&rec).map_err(|e| io_err(&jsonl_path, e))?;
+        writeln!(jsonl, "{line}").map_err(|e| io_err(&jsonl_path, e))?;
+    }
+    jsonl.flush().map_err(|e| io_err(&jsonl_path, e))?;
+    let summary = DatasetSummary {
+        frames: poses.len(),
+        width: camera.width,
+        height: camera.height,
+        out: out.to_path_buf(),
+        phantom: phantom.name.clone(),
+        seed,
+        depth_encoding: "png16: ray distance in units of 0.1 mm (1e-4 m), 0 = no surface".into(),
+        adapter: renderer.adapter().clone(),
+    };
+    let sp = out.join("summary.json");
+    fs::write(&sp, serde_json::to_string_pretty(&summary).map_err(|e| io_err(&sp, e))?).map_err(|e| io_err(&sp, e))?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Material;
+    use crate::render::testmesh;
+
+    #[test]
+    fn poses_stay_inside_the_lumen_and_are_seeded() {
+        let p = testmesh::bent_closed_tube(|_| 0.025, 0.2, 0.15, 1.2, 24, 0.005, Material::Silicone);
+        let a = centreline_poses(&p, 20, Some(&mut SimRng::new(3))).unwrap();
+        let b = centreline_poses(&p, 20, Some(&mut SimRng::new(3))).unwrap();
+        assert_eq!(a, b);
+        let s_all = arc_lengths(&p).unwrap();
+        for pose in &a {
+            let (c, t, r) = centreline_at(&p, &s_all, pose.s_m);
+            let d = pose.world_from_camera.translation.vector - c;
+            let lateral = (d - t * d.dot(&t)).norm();
+            assert!(lateral <= MAX_OFFSET_FRACTION * r + 1e-3, "{lateral} vs {r}");
+            let z = pose.world_from_camera.rotation * Vector3::z();
+            assert!(z.dot(&t) >= MAX_TILT_DEG.to_radians().cos() - 0.05);
+        }
+    }
+
+    #[test]
+    fn depth_png_encoding() {
+        let v = encode_depth_png16(&[0.0123, f32::NAN, 10.0]);
+        assert_eq!(u16::from_be_bytes([v[0], v[1]]), 123);
+        assert_eq!(u16::from_be_bytes([v[2], v[3]]), 0);
+        assert_eq!(u16::from_be_bytes([v[4], v[5]]), 65535);
+    }
+}
