@@ -30,8 +30,8 @@
 //! # Adapters
 //!
 //! The environment variable `ENDOTWIN_ADAPTER` (`auto`, `gl`, `vulkan`) takes precedence over
-//! [`CameraConfig::adapter`]. `auto` prefers a hardware GPU, then any adapter, Vulkan before GL
-//! on a tie. The choice is logged with `tracing`.
+//! [`CameraConfig::adapter`]. `auto` prefers a hardware GPU (Vulkan before GL), else a
+//! software rasteriser (GL's llvmpipe before Vulkan's lavapipe, measured slightly faster). The choice is logged with `tracing`.
 
 pub mod lens;
 pub mod lighting;
@@ -126,7 +126,7 @@ pub enum RenderError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AdapterChoice {
-    /// The best adapter found (hardware GPU first; Vulkan before GL on a tie).
+    /// The best adapter found (hardware GPU first; see [`Renderer::with_adapter`]).
     Auto,
     /// OpenGL (ES) through EGL (llvmpipe on a machine without a GPU).
     Gl,
@@ -219,10 +219,10 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
         wgpu::DeviceType::Other => 1,
         wgpu::DeviceType::Cpu => 0,
     };
-    let backend = match info.backend {
-        wgpu::Backend::Vulkan => 1,
-        _ => 0,
-    };
+    // Tie-break: on a hardware GPU prefer Vulkan; on a software rasteriser prefer GL
+    // (llvmpipe through GL measured slightly faster than lavapipe here).
+    let vulkan = matches!(info.backend, wgpu::Backend::Vulkan);
+    let backend = if hw > 0 { vulkan as u8 } else { (!vulkan) as u8 };
     (hw, backend)
 }
 
@@ -247,6 +247,7 @@ struct Vertex {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Uniforms {
     cam_from_world: [[f32; 4]; 4],
+    world_from_cam: [[f32; 4]; 4],
     lens: [f32; 4],
     dist: [f32; 4],
     image: [f32; 4],
@@ -256,6 +257,19 @@ struct Uniforms {
     albedo: [f32; 4],
     noise_seed: [u32; 4],
     lights: [[f32; 4]; lighting::MAX_LIGHTS],
+}
+
+const IDENTITY4: [[f32; 4]; 4] = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+
+/// Column-major f32 copy of a 4x4 matrix (WGSL's layout).
+fn cols_f32(m: &nalgebra::Matrix4<f64>) -> [[f32; 4]; 4] {
+    let mut cols = [[0.0f32; 4]; 4];
+    for (c, col) in cols.iter_mut().enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = m[(r, c)] as f32;
+        }
+    }
+    cols
 }
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
@@ -347,6 +361,8 @@ impl Renderer {
     }
 
     /// A renderer with an explicit adapter choice (ignores the environment variable).
+    /// Among the adapters of the chosen backends it takes a hardware GPU first (discrete,
+    /// integrated, virtual), Vulkan before GL on a GPU, GL before Vulkan on a CPU rasteriser.
     pub fn with_adapter(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, choice: AdapterChoice) -> Result<Renderer, RenderError> {
         let intrinsics = lens::intrinsics_from_config(camera)?;
         let tip = lighting::tip_lights(lights)?;
@@ -407,7 +423,8 @@ impl Renderer {
             *dst = [p[0] as f32, p[1] as f32, p[2] as f32, 1.0];
         }
         let uniforms = Uniforms {
-            cam_from_world: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+            cam_from_world: IDENTITY4,
+            world_from_cam: IDENTITY4,
             lens: [intrinsics.fx as f32, intrinsics.fy as f32, intrinsics.cx as f32, intrinsics.cy as f32],
             dist: [k[0] as f32, k[1] as f32, k[2] as f32, k[3] as f32],
             image: [intrinsics.width as f32, intrinsics.height as f32, theta_clip as f32, FAR_M as f32],
@@ -557,13 +574,8 @@ impl Renderer {
             return Err(RenderError::BadPose(format!("{world_from_camera:?}")));
         }
         let seed = rng.next_u64();
-        let mut cols = [[0.0f32; 4]; 4];
-        for (c, col) in cols.iter_mut().enumerate() {
-            for (r, v) in col.iter_mut().enumerate() {
-                *v = m[(r, c)] as f32;
-            }
-        }
-        self.uniforms.cam_from_world = cols;
+        self.uniforms.cam_from_world = cols_f32(&m);
+        self.uniforms.world_from_cam = cols_f32(&world_from_camera.to_homogeneous());
         self.uniforms.noise_seed = [seed as u32, (seed >> 32) as u32, stamp.seq as u32, 0];
         self.queue.write_buffer(&self.uniform_buf, 0, bytemuck::bytes_of(&self.uniforms));
 
@@ -648,6 +660,10 @@ pub struct RenderBench {
     pub fps: f64,
     /// Mean time per frame, in milliseconds.
     pub mean_ms: f64,
+    /// Median time per frame, in milliseconds.
+    pub median_ms: f64,
+    /// Fastest frame, in milliseconds.
+    pub min_ms: f64,
     /// Slowest frame, in milliseconds.
     pub max_ms: f64,
     /// Image width in pixels.
@@ -671,19 +687,22 @@ pub fn bench_render(phantom: &Phantom, camera: &CameraConfig, lights: &LightConf
     for p in poses.iter().take(3) {
         r.render(&p.world_from_camera, Stamp::default(), &mut rng)?;
     }
-    let mut max_ms = 0.0f64;
+    let mut ms = Vec::with_capacity(poses.len());
     let start = Instant::now();
     for (i, p) in poses.iter().enumerate() {
         let t = Instant::now();
         r.render(&p.world_from_camera, Stamp::new(i as u64, i as u64), &mut rng)?;
-        max_ms = max_ms.max(t.elapsed().as_secs_f64() * 1e3);
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let total = start.elapsed().as_secs_f64();
+    ms.sort_by(f64::total_cmp);
     let n = poses.len();
     Ok(RenderBench {
         fps: n as f64 / total,
         mean_ms: total * 1e3 / n as f64,
-        max_ms,
+        median_ms: ms[ms.len() / 2],
+        min_ms: ms[0],
+        max_ms: ms[ms.len() - 1],
         width: camera.width,
         height: camera.height,
         frames: n,

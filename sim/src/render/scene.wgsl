@@ -5,6 +5,7 @@
 
 struct Uniforms {
     cam_from_world: mat4x4<f32>,
+    world_from_cam: mat4x4<f32>,
     lens: vec4<f32>,      // fx, fy, cx, cy (pixels)
     dist: vec4<f32>,      // k1..k4
     image: vec4<f32>,     // width, height, theta_clip (rad), far (m)
@@ -27,7 +28,6 @@ struct VsOut {
     @builtin(position) clip: vec4<f32>,
     @location(0) p_cam: vec3<f32>,
     @location(1) n_cam: vec3<f32>,
-    @location(2) p_world: vec3<f32>,
 };
 
 @vertex
@@ -53,7 +53,6 @@ fn vs_main(v: VsIn) -> VsOut {
     out.clip = vec4<f32>(ndc, z, 1.0);
     out.p_cam = p;
     out.n_cam = (u.cam_from_world * vec4<f32>(v.nrm, 0.0)).xyz;
-    out.p_world = v.pos;
     return out;
 }
 
@@ -67,7 +66,9 @@ fn pixel_ray(uv: vec2<f32>) -> vec3<f32> {
     }
     let k = u.dist;
     var theta = theta_d;
-    for (var i = 0; i < 6; i++) {
+    // Newton iterations only for a distorted lens (a uniform branch).
+    let iters = select(6, 0, all(k == vec4<f32>(0.0)));
+    for (var i = 0; i < iters; i++) {
         let t2 = theta * theta;
         let f = theta * (1.0 + t2 * (k.x + t2 * (k.y + t2 * (k.z + t2 * k.w)))) - theta_d;
         let df = 1.0 + t2 * (3.0 * k.x + t2 * (5.0 * k.y + t2 * (7.0 * k.z + t2 * 9.0 * k.w)));
@@ -169,7 +170,7 @@ fn fs_main(in: VsOut) -> FsOut {
     }
     var albedo = u.albedo.xyz;
     if (u.material.x > 0.5) {
-        albedo = mucosa_albedo(in.p_world);
+        albedo = mucosa_albedo((u.world_from_cam * vec4<f32>(X, 1.0)).xyz);
     }
     let V = -d;
     var diffuse = 0.0;
