@@ -102,13 +102,12 @@ fn off_axis_pose() -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(0.004, -0.003, 0.05), rot)
 }
 
-#[test]
-fn depth_agrees_with_parry_ray_casts() {
-    let p = bent_phantom(Material::Mucosa);
-    let cam = CameraConfig { width: 192, height: 192, ..CameraConfig::default() };
-    let mut r = renderer(&p, &cam, &LightConfig::default());
-    let pose = off_axis_pose();
-    let f = render(&mut r, &pose, 2);
+/// Compares the renderer's depth with parry ray casts at every 5th pixel, skipping pixels on
+/// a depth discontinuity; returns (checked, skipped, max error mm, max relative error).
+fn parry_check(p: &Phantom, pose: &Isometry3<f64>, side: u32) -> (usize, usize, f64, f64) {
+    let cam = CameraConfig { width: side, height: side, ..CameraConfig::default() };
+    let mut r = renderer(p, &cam, &LightConfig::default());
+    let f = render(&mut r, pose, 2);
     let k = r.intrinsics();
     let verts: Vec<PVec> = p.mesh.vertices.iter().map(|v| PVec::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
     let mesh = parry3d::shape::TriMesh::new(verts, p.mesh.triangles.clone()).expect("parry trimesh");
@@ -135,14 +134,32 @@ fn depth_agrees_with_parry_ray_casts() {
             }
             let got = f.depth_m[(y * k.width + x) as usize] as f64;
             let err = (got - t).abs();
-            assert!(err <= (0.005 * t).max(0.0002), "pixel ({x}, {y}): renderer {got} m vs parry {t} m");
+            assert!(err <= (0.005 * t).max(0.0002), "{}: pixel ({x}, {y}): renderer {got} m vs parry {t} m", p.name);
             max_err_mm = max_err_mm.max(err * 1e3);
             max_rel = max_rel.max(err / t);
             checked += 1;
         }
     }
-    eprintln!("parry check: {checked} pixels, {skipped} skipped at edges, max error {max_err_mm:.4} mm ({max_rel:.2e} relative)");
+    eprintln!("parry check {}: {checked} pixels, {skipped} skipped at edges, max error {max_err_mm:.4} mm ({max_rel:.2e} relative)", p.name);
     assert!(checked as f64 >= 0.8 * (checked + skipped) as f64, "too few comparable pixels: {checked} of {}", checked + skipped);
+    (checked, skipped, max_err_mm, max_rel)
+}
+
+#[test]
+fn depth_agrees_with_parry_ray_casts() {
+    // Folded, bent tube; camera off axis, tilted and rolled.
+    parry_check(&bent_phantom(Material::Mucosa), &off_axis_pose(), 192);
+}
+
+#[test]
+fn depth_agrees_with_parry_near_the_wall() {
+    // A mesh as coarse as the generator's default (48 vertices per ring, a ring every 4 mm)
+    // and the lens 5 mm from the wall, looking obliquely at it: the near field is where
+    // straight-edged fisheye triangles deviate most.
+    let p = testmesh::bent_closed_tube(|_| 0.025, 0.3, 0.2, 1.0, 48, 0.004, Material::Silicone);
+    let rot = UnitQuaternion::from_euler_angles(0.0, 0.6, 0.3);
+    let pose = Isometry3::from_parts(Translation3::new(0.020, 0.0, 0.1), rot);
+    parry_check(&p, &pose, 256);
 }
 
 #[test]
