@@ -237,3 +237,22 @@ fn gl_and_vulkan_agree_within_tolerance() {
     assert!(mean <= 1.0 && p99 <= 8, "rgb differs: mean {mean}, p99 {p99}");
     assert!(d99 <= 1e-3, "depth differs: p99 {d99}");
 }
+
+#[test]
+fn sim_camera_exposes_at_its_frame_rate() {
+    use endotwin_hal::Camera;
+    let cam = CameraConfig { width: 64, height: 64, fps: 30.0, ..CameraConfig::default() };
+    let r = renderer(&tube(), &cam, &LightConfig::default());
+    let mut c = endotwin_sim::render::SimCamera::new(r, cam.fps, SimRng::new(1).fork("camera.noise"), Isometry3::identity()).unwrap();
+    assert!(c.grab(Stamp::new(0, 0)).unwrap().is_none(), "no pose yet: no frame");
+    c.set_tip_pose(&Isometry3::identity());
+    let f0 = c.grab(Stamp::new(0, 0)).unwrap().expect("frame at t = 0");
+    assert_eq!(f0.stamp, Stamp::new(0, 0));
+    assert!(c.grab(Stamp::new(10_000_000, 1)).unwrap().is_none(), "within one period: no new frame");
+    let f1 = c.grab(Stamp::new(40_000_000, 2)).unwrap().expect("frame after one period");
+    assert_eq!(f1.stamp, Stamp::new(33_333_333, 1));
+    let (s, d) = c.last_depth_m().unwrap();
+    assert_eq!(s, f1.stamp);
+    let centre = d[32 * 64 + 32] as f64;
+    assert!((centre - Z_CAP).abs() < 1e-3 * Z_CAP, "centre depth {centre}");
+}

@@ -33,6 +33,7 @@
 //! [`CameraConfig::adapter`]. `auto` prefers a hardware GPU (Vulkan before GL), else a
 //! software rasteriser (GL's llvmpipe before Vulkan's lavapipe, measured slightly faster). The choice is logged with `tracing`.
 
+pub mod camera;
 pub mod lens;
 pub mod lighting;
 pub mod testmesh;
@@ -50,6 +51,8 @@ use wgpu::util::DeviceExt;
 use crate::config::{CameraConfig, LightConfig};
 use crate::phantom::Phantom;
 use crate::rng::SimRng;
+
+pub use camera::SimCamera;
 
 /// The environment variable that overrides the adapter choice.
 pub const ADAPTER_ENV: &str = "ENDOTWIN_ADAPTER";
