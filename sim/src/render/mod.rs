@@ -20,6 +20,19 @@
 //! discontinuities) and over compute-shader ray casting (a BVH walk per pixel is far slower
 //! on the 2-core software rasteriser). See `tests/render.rs` for the measured depth error.
 //!
+//! Measured (tests/render.rs, llvmpipe): on the axis of a closed 128-sided tube the depth is
+//! within 3.0e-4 of the analytic cylinder/cap distance at every pixel (the polygon's own
+//! 1 - cos(pi/128)); against parry ray casts on the same mesh, 0.004 mm on a folded bent tube
+//! and 0.02 mm with the lens 5 mm from the wall of a generator-like (48 x 4 mm) mesh.
+//!
+//! # Cost
+//!
+//! On a 2-core software rasteriser the frame time is dominated by the number of triangles
+//! covering pixels (llvmpipe shades at least a 4 x 4 block per triangle), not by the shading:
+//! a 30 000-triangle tube renders at about 80 FPS at 256 x 256 including read-back on the
+//! shared build machine (fastest frames 9.5 ms), 4 times fewer triangles at about 170 FPS.
+//! Run `cargo bench -p endotwin-sim --bench render --profile dev` or [`bench_render`].
+//!
 //! # Outputs
 //!
 //! [`RenderedFrame::depth_m`] is the **ray distance** (Euclidean distance from the camera
