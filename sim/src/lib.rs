@@ -16,3 +16,5 @@ pub mod fibre;
 pub mod phantom;
 pub mod rng;
 pub mod truth;
+pub mod render;
+pub mod dataset;
