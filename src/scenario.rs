@@ -8,6 +8,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use endotwin_controller::fbg::FbgFilterParams;
 use endotwin_controller::NavigatorParams;
 use endotwin_hal::MotorLimits;
 use endotwin_sim::config::{
@@ -117,6 +118,8 @@ pub struct Scenario {
     pub motors: MotorLimits,
     /// Controller parameters (the paper's defaults).
     pub controller: NavigatorParams,
+    /// The controller's FBG shape sensing (filter and reconstruction).
+    pub shape_sensing: FbgFilterParams,
     /// Depth source.
     pub depth: DepthConfig,
 }
@@ -138,6 +141,7 @@ impl Default for Scenario {
             fbg: FibreConfig::default(),
             motors: default_motor_limits(),
             controller: NavigatorParams::default(),
+            shape_sensing: FbgFilterParams::default(),
             depth: DepthConfig::default(),
         }
     }
@@ -504,6 +508,17 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "controller.roi.jump_fraction" => "Jumps longer than this fraction of the width need confirmation.",
         "controller.roi.jump_confirm_frames" => "Frames a jump must persist.",
         "controller.roi.desired" => "Desired point p_d as fractions of (width, height).",
+        "shape_sensing" => "The controller's FBG shape sensing: Kalman filter over curvature and torsion per grating.",
+        "shape_sensing.wavelength_noise_pm" => "Assumed interrogator wavelength noise (std), pm.",
+        "shape_sensing.kappa_process_per_m_sqrt_s" => "Random-walk intensity of each curvature component, (1/m)/sqrt(s).",
+        "shape_sensing.tau_process_rad_per_m_sqrt_s" => "Random-walk intensity of the torsion, (rad/m)/sqrt(s).",
+        "shape_sensing.tau_accel_rad_per_m_s15" => "White-noise acceleration of the torsion, (rad/m)/s^1.5.",
+        "shape_sensing.gate_sigma" => "Outlier gate, one-sided normal quantile (3.09 = 99.9 %).",
+        "shape_sensing.max_rejections" => "Gated measurements in a row after which a grating's filter restarts.",
+        "shape_sensing.tau_window_gratings" => "Gratings (odd) over which torsion is averaged before filtering.",
+        "shape_sensing.max_carry_samples" => "Samples a dropped grating carries its prediction before interpolation.",
+        "shape_sensing.integration_substeps" => "Frame integration sub-steps per node interval.",
+        "shape_sensing.nominal_dt_s" => "Time step assumed when stamps do not advance, s.",
         "depth" => "Depth source for the controller.",
         "depth.source" => "vden (network) or oracle (renderer truth, sim-only; named oracle in outputs).",
         "depth.model" => "ONNX model path.",
