@@ -5,9 +5,17 @@
 //!
 //! * [`scenario`]: typed, validated scenario files.
 //! * [`runner`]: the deterministic fixed-step loop over any [`runner::Plant`].
+//! * [`twin_run`]: one navigation run in the twin (`endotwin run`): trace and metrics.
+//! * [`metrics`]: `metrics.json`.
+//! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
+//! * [`bench`]: speed measurements.
 
 
 #![warn(missing_docs)]
 
+pub mod bench;
+pub mod metrics;
 pub mod runner;
 pub mod scenario;
+pub mod twin_run;
+pub mod validate_fbg;

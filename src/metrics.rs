@@ -1,0 +1,104 @@
+//! Run metrics (`metrics.json`): the paper's Table I figures and the twin's ground truth.
+
+use serde::Serialize;
+
+/// Running mean / standard deviation / max / time integral of one signal.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Stat {
+    /// Mean over samples.
+    pub mean: f64,
+    /// Population standard deviation over samples.
+    pub std: f64,
+    /// Largest sample.
+    pub max: f64,
+    /// Time integral (sum of value x dt), in the signal's unit times seconds.
+    pub integral: f64,
+    /// Number of samples.
+    pub samples: u64,
+    #[serde(skip)]
+    sum: f64,
+    #[serde(skip)]
+    sum_sq: f64,
+}
+
+impl Stat {
+    /// Adds one sample held for `dt_s` seconds. Non-finite samples are ignored.
+    pub fn push(&mut self, v: f64, dt_s: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        if self.samples == 0 || v > self.max {
+            self.max = v;
+        }
+        self.samples += 1;
+        self.sum += v;
+        self.sum_sq += v * v;
+        self.integral += v * dt_s;
+        let n = self.samples as f64;
+        self.mean = self.sum / n;
+        self.std = (self.sum_sq / n - self.mean * self.mean).max(0.0).sqrt();
+    }
+}
+
+/// Everything `endotwin run` reports.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Metrics {
+    /// Scenario name.
+    pub scenario: String,
+    /// `planning` or `no-planning`.
+    pub method: String,
+    /// Depth source (`oracle` when the renderer's truth was used).
+    pub depth_source: String,
+    /// Seed.
+    pub seed: u64,
+    /// Whether the goal was reached within the time limit without breaking a safety limit.
+    pub success: bool,
+    /// Why the run ended.
+    pub reason: String,
+    /// Insertion time T_in: simulated time until the goal (or the end), in s.
+    pub t_in_s: f64,
+    /// Endpoint trajectory length L_et: path length of the tip, in mm.
+    pub l_et_mm: f64,
+    /// Image error norm ||e|| in pixels.
+    pub e_px: Stat,
+    /// Image error norm in normalised image units (e / (width / 2)).
+    pub e_norm: Stat,
+    /// Image error norm in millimetres on the image sensor: e_mm = |e_norm| x `e_mm_per_unit`.
+    /// The paper reports ||e|| in mm without saying on which plane; we state ours.
+    pub e_mm: Stat,
+    /// The conversion used for `e_mm`: the sensor's half-width in mm (1.2 mm, a 1/6-inch
+    /// endoscope CMOS sensor 2.4 mm wide), i.e. millimetres per normalised image unit.
+    pub e_mm_per_unit: f64,
+    /// True bending energy E_b (J).
+    pub bending_energy_j: Stat,
+    /// True torsion energy E_t (J).
+    pub torsion_energy_j: Stat,
+    /// Total elastic energy as the controller's FBG reconstruction measured it (J).
+    pub fbg_energy_j: Stat,
+    /// Shape-flow prediction error norm (controller telemetry), when available.
+    pub shape_flow_error: Stat,
+    /// Deep-region IoU between the depth estimate and the truth per frame (1 for the oracle).
+    pub deep_region_iou: Stat,
+    /// Largest wall contact force per step (N), from ground truth.
+    pub contact_force_n: Stat,
+    /// Largest penetration into the wall over the run, in mm.
+    pub max_penetration_mm: f64,
+    /// Final progress along the centreline, in m.
+    pub progress_m: f64,
+    /// Goal progress, in m.
+    pub goal_m: f64,
+    /// Final true insertion, in m.
+    pub insertion_m: f64,
+    /// Final encoder insertion q3, in m (differs from the truth when the wheels slip).
+    pub encoder_insertion_m: f64,
+    /// Control steps.
+    pub steps: u64,
+    /// Commands the supervisor had to change (limits or NaN); 0 in a healthy run.
+    pub supervised_commands: u64,
+    /// Steps where the MPC fell back to the velocity law.
+    pub mpc_fallbacks: u64,
+    /// Wall-clock time of the run, in s (not deterministic; excluded from the trace).
+    pub wall_time_s: f64,
+    /// Simulated seconds per wall-clock second.
+    pub real_time_factor: f64,
+}

@@ -1,0 +1,343 @@
+//! `endotwin run`: one navigation run of a scenario in the twin, with trace and metrics.
+//!
+//! The twin is bound to the controller only through the hal traits (the runner's [`Plant`]);
+//! ground truth is read beside the loop, by the observer, for metrics and the trace.
+
+use std::cell::RefCell;
+use std::fs;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use endotwin_controller::depth::DepthKind;
+use endotwin_controller::fbg::FbgShapeSensor;
+use endotwin_controller::shape::ElasticModel;
+use endotwin_controller::{DepthError, DepthEstimator, DepthMap, Method, Navigator};
+use endotwin_hal::{CameraFrame, Stamp};
+use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
+
+use crate::metrics::Metrics;
+use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError, StepRecord};
+use crate::scenario::{DepthSource, Scenario};
+
+impl Plant for Twin {
+    fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError> {
+        Twin::advance_to(self, t.t_ns);
+        Ok(())
+    }
+}
+
+/// The oracle depth "estimator": the renderer's true ray distance for the frame being
+/// processed, read through the twin's depth tap. Sim-only; named `oracle` in every output.
+pub struct OracleDepth {
+    tap: Rc<RefCell<Option<CameraTruth>>>,
+}
+
+impl DepthEstimator for OracleDepth {
+    fn name(&self) -> &str {
+        "oracle"
+    }
+    fn estimate(&mut self, frame: &CameraFrame) -> Result<DepthMap, DepthError> {
+        let t = self.tap.borrow();
+        match t.as_ref() {
+            Some(t) if t.stamp == frame.stamp => Ok(DepthMap { width: frame.width, height: frame.height, values: t.depth_m.clone(), kind: DepthKind::MetricRay }),
+            _ => Err(DepthError::Missing(frame.stamp.seq)),
+        }
+    }
+}
+
+/// Overrides from the command line.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// `--method`.
+    pub method: Option<Method>,
+    /// `--seed`.
+    pub seed: Option<u64>,
+    /// `--depth`.
+    pub depth: Option<DepthSource>,
+    /// `--out`: folder for `trace.csv` and `metrics.json`.
+    pub out: Option<PathBuf>,
+}
+
+/// Applies the command-line overrides to a scenario.
+pub fn apply_overrides(s: &mut Scenario, o: &RunOptions) {
+    if let Some(m) = o.method {
+        s.controller.method = m;
+    }
+    if let Some(seed) = o.seed {
+        s.seed = seed;
+    }
+    if let Some(d) = o.depth {
+        s.depth.source = d;
+    }
+}
+
+/// The twin's sections of a scenario.
+pub fn twin_config(s: &Scenario) -> TwinConfig {
+    TwinConfig {
+        phantom: s.phantom.clone(),
+        endoscope: s.endoscope.clone(),
+        tendons: s.tendons.clone(),
+        wheels: s.wheels.clone(),
+        physics: s.physics.clone(),
+        camera: s.camera.clone(),
+        lights: s.lights.clone(),
+        fibre: s.fbg.clone(),
+        limits: s.motors.clone(),
+        seed: s.seed,
+    }
+}
+
+/// The endoscope's elastic model as the controller knows it (from the scenario: on the robot
+/// this is the scope's datasheet).
+pub fn elastic_model(s: &Scenario) -> ElasticModel {
+    ElasticModel {
+        active_bending_stiffness_nm2: s.endoscope.active_bending_stiffness_nm2,
+        shaft_bending_stiffness_nm2: s.endoscope.shaft_bending_stiffness_nm2,
+        torsional_stiffness_nm2: s.endoscope.torsional_stiffness_nm2,
+        active_length_m: s.endoscope.active_length_m,
+        sensed_length_m: s.endoscope.active_length_m + s.endoscope.passive_length_m,
+    }
+}
+
+/// Builds the twin and a navigator bound to it (depth source, FBG shape sensor).
+pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
+    let mut twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
+    let depth: Box<dyn DepthEstimator> = match s.depth.source {
+        DepthSource::Oracle => {
+            let tap = Rc::new(RefCell::new(None));
+            twin.set_depth_tap(tap.clone());
+            Box::new(OracleDepth { tap })
+        }
+        DepthSource::Vden => anyhow::bail!(
+            "depth.source = \"vden\": the VDEN model is not shipped yet (assets/vden-small.onnx); use --depth oracle"
+        ),
+    };
+    let model = elastic_model(s);
+    let sensor = FbgShapeSensor::new(twin.fbg_calibration().clone(), model.clone(), s.shape_sensing.clone())
+        .context("building the FBG shape sensor from the fibre's calibration")?;
+    let nav = Navigator::new(s.controller.clone(), s.motors.clone(), depth)
+        .context("building the navigator")?
+        .with_shape_sensor(Box::new(sensor), model);
+    Ok((twin, nav))
+}
+
+/// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
+pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m";
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| x.to_string()).unwrap_or_default()
+}
+
+/// One trace row.
+pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> String {
+    let m = &r.frame.motors;
+    let t = &r.step.telemetry;
+    let tip = truth.camera.translation.vector;
+    let fmax = truth.contacts.iter().map(|c| c.normal_force_n).fold(0.0, f64::max);
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.frame.stamp.t_ns,
+        r.frame.stamp.seq,
+        m.position[0],
+        m.position[1],
+        m.position[2],
+        m.velocity[0],
+        m.velocity[1],
+        m.velocity[2],
+        r.sent.velocity[0],
+        r.sent.velocity[1],
+        r.sent.velocity[2],
+        r.supervised as u8,
+        t.law,
+        t.roi_found.map(|b| (b as u8).to_string()).unwrap_or_default(),
+        opt(t.y.map(|y| y[0])),
+        opt(t.y.map(|y| y[1])),
+        opt(t.e_px.map(|e| e[0])),
+        opt(t.e_px.map(|e| e[1])),
+        t.insertion_scale,
+        opt(t.mpc_cost),
+        t.mpc_iterations,
+        t.fallback.is_some() as u8,
+        opt(t.energy_fbg_j),
+        opt(t.energy_predicted_j),
+        opt(t.shape_flow_error),
+        tip[0],
+        tip[1],
+        tip[2],
+        truth.insertion_m,
+        truth.progress_m,
+        truth.bending_energy_j,
+        truth.torsion_energy_j,
+        fmax,
+        truth.max_penetration_m,
+    )
+}
+
+/// Deep-region IoU of an estimated depth map against the truth (both through the ROI's
+/// deep-set rule, before the largest-component step).
+pub fn deep_region_iou(est: &DepthMap, truth_m: &[f32], fraction: f64) -> Option<f64> {
+    if est.values.len() != truth_m.len() {
+        return None;
+    }
+    let deep = |v: &[f32]| -> Option<Vec<bool>> {
+        let mut valid: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        if valid.is_empty() {
+            return None;
+        }
+        let k = ((fraction * valid.len() as f64 - 1e-9).ceil() as usize).clamp(1, valid.len());
+        let idx = valid.len() - k;
+        let (_, thr, _) = valid.select_nth_unstable_by(idx, |a, b| a.total_cmp(b));
+        let thr = *thr;
+        Some(v.iter().map(|x| x.is_finite() && *x >= thr).collect())
+    };
+    let (a, b) = (deep(&est.values)?, deep(truth_m)?);
+    let inter = a.iter().zip(&b).filter(|(x, y)| **x && **y).count();
+    let union = a.iter().zip(&b).filter(|(x, y)| **x || **y).count();
+    (union > 0).then(|| inter as f64 / union as f64)
+}
+
+/// The result of a run: metrics plus where the files went.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// The metrics (also written to `metrics.json`).
+    pub metrics: Metrics,
+    /// The trace (CSV text), kept in memory too for tests.
+    pub trace: String,
+}
+
+/// Runs a scenario in the twin. Writes `trace.csv` and `metrics.json` into `opts.out` if
+/// given. The trace is written even when the run fails.
+pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> Result<RunResult> {
+    let mut s = scenario.clone();
+    apply_overrides(&mut s, opts);
+    let (mut twin, mut nav) = build(&s, base_dir)?;
+    let goal_m = s.goal.progress_m.unwrap_or_else(|| twin.phantom().goal_s_m());
+    let period_ns = s.control_period_ns();
+    let cfg = LoopConfig { period_ns, time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s), limits: s.motors.clone() };
+    let dt_s = period_ns as f64 * 1e-9;
+    let mut metrics = Metrics {
+        scenario: s.name.clone(),
+        method: s.controller.method.name().to_string(),
+        depth_source: nav_depth_name(&s),
+        seed: s.seed,
+        goal_m,
+        e_mm_per_unit: 1.2,
+        ..Default::default()
+    };
+    let mut trace = String::with_capacity(1 << 20);
+    trace.push_str(TRACE_HEADER);
+    trace.push('\n');
+    let mut prev_tip: Option<nalgebra::Vector3<f64>> = None;
+    let mut lost_s = 0.0;
+    let mut max_pen: f64 = 0.0;
+    let mut fallbacks = 0u64;
+    let deep_fraction = s.controller.roi.deep_fraction;
+    let safety = s.safety.clone();
+    let wall = Instant::now();
+    let summary = run_loop(&mut twin, &mut nav, &cfg, |twin, r| {
+        let truth = twin.truth();
+        trace.push_str(&trace_row(r, &truth));
+        trace.push('\n');
+        let t = &r.step.telemetry;
+        let tip = truth.camera.translation.vector;
+        if let Some(p) = prev_tip {
+            metrics.l_et_mm += (tip - p).norm() * 1e3;
+        }
+        prev_tip = Some(tip);
+        if let Some(e) = t.e_px {
+            metrics.e_px.push(e[0].hypot(e[1]), dt_s);
+        }
+        if let Some(e) = t.e_norm {
+            let n = e[0].hypot(e[1]);
+            metrics.e_norm.push(n, dt_s);
+            metrics.e_mm.push(n * 1.2, dt_s);
+        }
+        metrics.bending_energy_j.push(truth.bending_energy_j, dt_s);
+        metrics.torsion_energy_j.push(truth.torsion_energy_j, dt_s);
+        if let Some(e) = t.energy_fbg_j {
+            metrics.fbg_energy_j.push(e, dt_s);
+        }
+        if let Some(f) = t.shape_flow_error {
+            metrics.shape_flow_error.push(f, dt_s);
+        }
+        if t.fallback.is_some() {
+            fallbacks += 1;
+        }
+        if let (Some(d), Some(ct)) = (&r.step.depth, twin.camera_truth()) {
+            if let Some(iou) = deep_region_iou(d, &ct.depth_m, deep_fraction) {
+                metrics.deep_region_iou.push(iou, dt_s);
+            }
+        }
+        let fmax = truth.contacts.iter().map(|c| c.normal_force_n).fold(0.0, f64::max);
+        metrics.contact_force_n.push(fmax, dt_s);
+        max_pen = max_pen.max(truth.max_penetration_m);
+        metrics.progress_m = truth.progress_m;
+        metrics.insertion_m = truth.insertion_m;
+        metrics.encoder_insertion_m = r.frame.motors.position[2];
+        if t.roi_found == Some(false) || t.y.is_none() {
+            lost_s += dt_s;
+        } else {
+            lost_s = 0.0;
+        }
+        let time_s = r.frame.stamp.seconds();
+        if truth.progress_m >= goal_m {
+            metrics.t_in_s = time_s;
+            return Flow::Stop { success: true, reason: format!("goal reached: progress {:.3} m >= {:.3} m", truth.progress_m, goal_m) };
+        }
+        if !truth.progress_m.is_finite() || !tip.iter().all(|v| v.is_finite()) {
+            return Flow::Stop { success: false, reason: "physics produced a non-finite state".into() };
+        }
+        if fmax > safety.max_contact_force_n {
+            return Flow::Stop { success: false, reason: format!("safety: contact force {fmax:.2} N > {:.2} N", safety.max_contact_force_n) };
+        }
+        if truth.max_penetration_m > safety.max_penetration_m {
+            return Flow::Stop { success: false, reason: format!("safety: penetration {:.2} mm > {:.2} mm", truth.max_penetration_m * 1e3, safety.max_penetration_m * 1e3) };
+        }
+        let energy = truth.bending_energy_j + truth.torsion_energy_j;
+        if energy > safety.max_elastic_energy_j {
+            return Flow::Stop { success: false, reason: format!("safety: elastic energy {energy:.3} J > {:.3} J", safety.max_elastic_energy_j) };
+        }
+        if lost_s > safety.lost_lumen_timeout_s {
+            return Flow::Stop { success: false, reason: format!("stopped safely: lumen lost for {lost_s:.1} s") };
+        }
+        Flow::Continue
+    });
+    let wall_s = wall.elapsed().as_secs_f64();
+    let summary = summary.context("the navigation loop failed")?;
+    metrics.success = summary.success;
+    metrics.reason = summary.reason.clone();
+    if !summary.success {
+        metrics.t_in_s = summary.end_ns as f64 * 1e-9;
+    }
+    metrics.steps = summary.steps;
+    metrics.supervised_commands = summary.supervised_commands;
+    metrics.mpc_fallbacks = fallbacks;
+    metrics.max_penetration_mm = max_pen * 1e3;
+    metrics.wall_time_s = wall_s;
+    metrics.real_time_factor = if wall_s > 0.0 { summary.end_ns as f64 * 1e-9 / wall_s } else { 0.0 };
+    if let Some(out) = &opts.out {
+        write_outputs(out, &trace, &metrics)?;
+    }
+    Ok(RunResult { metrics, trace })
+}
+
+fn nav_depth_name(s: &Scenario) -> String {
+    match s.depth.source {
+        DepthSource::Oracle => "oracle".into(),
+        DepthSource::Vden => "vden".into(),
+    }
+}
+
+/// Writes `trace.csv` and `metrics.json` into `out`.
+pub fn write_outputs(out: &Path, trace: &str, metrics: &Metrics) -> Result<()> {
+    fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let tp = out.join("trace.csv");
+    let mut f = BufWriter::new(fs::File::create(&tp).with_context(|| format!("creating {}", tp.display()))?);
+    f.write_all(trace.as_bytes()).and_then(|_| f.flush()).with_context(|| format!("writing {}", tp.display()))?;
+    let mp = out.join("metrics.json");
+    fs::write(&mp, serde_json::to_string_pretty(metrics)?).with_context(|| format!("writing {}", mp.display()))?;
+    Ok(())
+}
