@@ -10,6 +10,11 @@
 //! * The device traits [`Camera`], [`FbgInterrogator`], [`Motors`], each with its own error type
 //!   whose [`DeviceError::kind`] is a `#[non_exhaustive]` [`ErrorKind`] (embedded-hal style).
 //! * [`SensorFrame`]: everything one controller step sees.
+//! * [`drivers`]: protocol drivers for the physical robot: the Luna / Micron Optics Hyperion
+//!   FBG interrogator (TCP), ROBOTIS Dynamixel Protocol 2.0 motors (serial), and an
+//!   MJPEG-over-HTTP camera (plus the pure YUYV conversion for V4L2 capture).
+//! * [`emulator`]: protocol-faithful device servers (Hyperion TCP server, Dynamixel servo
+//!   bus device, MJPEG HTTP server), generic over backend traits so the twin can drive them.
 //!
 //! There is no ground truth in this crate, and no simulator or viewer dependency: the same
 //! types are produced by the twin and by the robot's drivers.
@@ -21,6 +26,8 @@
 
 pub mod camera;
 pub mod device;
+pub mod drivers;
+pub mod emulator;
 pub mod fbg;
 pub mod frame;
 pub mod motors;
