@@ -225,6 +225,7 @@ fn corrupt_status_is_protocol_error() {
 #[test]
 fn pseudo_terminal_bus() {
     let (mut master, slave) = open_pty().unwrap();
+    assert!(slave.starts_with("/dev/pts"));
     let stop = Arc::new(AtomicBool::new(false));
     let s2 = stop.clone();
     let backend = Backend::default();
@@ -238,6 +239,11 @@ fn pseudo_terminal_bus() {
     backend.0.lock().unwrap().readings[1].position_ticks = 1024;
     let s = m.state().unwrap();
     assert!((s.position[1] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    // The driver goes away and comes back (robot restart): the device keeps serving.
+    drop(m);
+    let port = FdTransport::open(&slave, None).unwrap();
+    let mut m = DynamixelMotors::new(port, config());
+    assert_eq!(m.bus().ping(3).unwrap(), (1020, 45));
     stop.store(true, Ordering::SeqCst);
     t.join().unwrap();
 }

@@ -504,6 +504,9 @@ impl DeviceError for DynamixelError {
     }
 }
 
+/// One servo's answer to a sync read: its data and status error byte, or why it failed.
+pub type SyncReadAnswer = Result<(Vec<u8>, u8), DynamixelError>;
+
 /// A Protocol 2.0 bus master over any [`Transport`].
 #[derive(Debug)]
 pub struct DynamixelBus<T: Transport> {
@@ -616,7 +619,7 @@ impl<T: Transport> DynamixelBus<T> {
 
     /// Sync read: each servo answers in ID-list order. Returns per ID its data and error byte,
     /// or the error for that ID (a later servo is still awaited after an earlier timeout).
-    pub fn sync_read(&mut self, address: u16, len: u16, ids: &[u8]) -> Result<Vec<Result<(Vec<u8>, u8), DynamixelError>>, DynamixelError> {
+    pub fn sync_read(&mut self, address: u16, len: u16, ids: &[u8]) -> Result<Vec<SyncReadAnswer>, DynamixelError> {
         let mut params = address.to_le_bytes().to_vec();
         params.extend_from_slice(&len.to_le_bytes());
         params.extend_from_slice(ids);
@@ -630,10 +633,10 @@ impl<T: Transport> DynamixelBus<T> {
                 }
                 Ok((p.data().to_vec(), p.error().unwrap_or(0)))
             });
-            if let Err(DynamixelError::Disconnected { .. }) = r {
-                return Err(r.err().expect("error"));
+            match r {
+                Err(e @ DynamixelError::Disconnected { .. }) => return Err(e),
+                r => out.push(r),
             }
-            out.push(r);
         }
         Ok(out)
     }
@@ -707,6 +710,7 @@ impl<T: Transport> DynamixelMotors<T> {
             }
         }
         let mut out = [0i32; 3];
+        #[allow(clippy::needless_range_loop)]
         for k in 0..3 {
             let u = self.config.units.velocity_units(k, cmd.velocity[k]).round();
             if !u.is_finite() || u.abs() > self.config.max_velocity_units as f64 {

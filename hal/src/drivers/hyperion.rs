@@ -736,7 +736,7 @@ mod tests {
         FbgCalibration {
             cores: (0..4).map(|i| crate::CoreSpec { radius_m: if i == 0 { 0.0 } else { 35e-6 }, angle_rad: i as f64 }).collect(),
             grating_s_m: vec![0.1, 0.2, 0.3],
-            base_wavelength_nm: (0..3).flat_map(|j| std::iter::repeat(1530.0 + 10.0 * j as f64).take(4)).collect(),
+            base_wavelength_nm: (0..3).flat_map(|j| std::iter::repeat_n(1530.0 + 10.0 * j as f64, 4)).collect(),
             photoelastic: 0.22,
             thermal_per_k: 6.7e-6,
             spin_rad_per_m: 0.0,

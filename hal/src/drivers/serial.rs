@@ -88,6 +88,9 @@ mod unix {
     pub struct FdTransport {
         file: File,
         name: String,
+        /// For a pty master: the slave kept open so that the master never sees a hang-up
+        /// while no driver has the slave open (the driver may come and go).
+        _slave: Option<File>,
     }
 
     fn baud_constant(baud: u32) -> io::Result<libc::speed_t> {
@@ -134,7 +137,7 @@ mod unix {
             let path = path.as_ref();
             let file = OpenOptions::new().read(true).write(true).custom_flags(libc::O_NOCTTY | libc::O_NONBLOCK).open(path)?;
             set_raw(file.as_raw_fd(), baud)?;
-            Ok(Self { file, name: path.display().to_string() })
+            Ok(Self { file, name: path.display().to_string(), _slave: None })
         }
 
         /// The device path or `"pty master"`.
@@ -144,7 +147,8 @@ mod unix {
     }
 
     /// Opens a pseudo-terminal pair in raw mode: returns the master (for the emulated device)
-    /// and the path of the slave (for the driver, e.g. `/dev/pts/7`).
+    /// and the path of the slave (for the driver, e.g. `/dev/pts/7`). The master keeps its
+    /// own handle on the slave, so a driver may open and close the slave path repeatedly.
     pub fn open_pty() -> io::Result<(FdTransport, PathBuf)> {
         // SAFETY: plain libc calls; the fd is checked and owned by the File below.
         let fd = unsafe { libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY | libc::O_NONBLOCK) };
@@ -164,8 +168,9 @@ mod unix {
         }
         // SAFETY: ptsname_r wrote a NUL-terminated string into name.
         let path = unsafe { std::ffi::CStr::from_ptr(name.as_ptr()) }.to_string_lossy().into_owned();
-        set_raw(fd, None)?;
-        Ok((FdTransport { file, name: "pty master".into() }, PathBuf::from(path)))
+        let slave = OpenOptions::new().read(true).write(true).custom_flags(libc::O_NOCTTY | libc::O_NONBLOCK).open(&path)?;
+        set_raw(slave.as_raw_fd(), None)?;
+        Ok((FdTransport { file, name: "pty master".into(), _slave: Some(slave) }, PathBuf::from(path)))
     }
 
     fn poll_in(fd: libc::c_int, timeout: Duration) -> io::Result<bool> {
