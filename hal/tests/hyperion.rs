@@ -210,3 +210,48 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn streaming_driver_gives_newest_and_recovers() {
+    let server = HyperionServer::bind(lo(), src(false)).unwrap();
+    let mut fbg = HyperionFbgStream::connect(server.stream_addr(), cal(), Duration::from_millis(200)).unwrap();
+    let poll = |fbg: &mut HyperionFbgStream| {
+        for i in 0..2000u64 {
+            match fbg.read(Stamp::new(i, 0)) {
+                Ok(None) => std::thread::sleep(Duration::from_millis(2)),
+                r => return r,
+            }
+        }
+        panic!("nothing after 2000 polls");
+    };
+    let s = poll(&mut fbg).unwrap().unwrap();
+    assert_eq!(s.wavelength_nm[4 + 3], 1545.32);
+    assert!(!s.usable(0, 2));
+    // Same serial: the server sends nothing new, the driver reports nothing new or a timeout.
+    server.with_source(|s| s.serial = 9).unwrap();
+    let mut got_new = false;
+    for _ in 0..5 {
+        match poll(&mut fbg) {
+            Ok(Some(s)) => {
+                assert_eq!(s.stamp.seq, 1);
+                got_new = true;
+                break;
+            }
+            Ok(None) => unreachable!(),
+            Err(e) => assert_eq!(e.kind(), ErrorKind::Timeout, "{e}"),
+        }
+    }
+    assert!(got_new);
+    // Cable pull: an error is reported, then samples flow again.
+    server.disconnect_all();
+    let mut saw_error = false;
+    for k in 0..50 {
+        server.with_source(|s| s.serial = 100 + k).unwrap();
+        match poll(&mut fbg) {
+            Err(_) => saw_error = true,
+            Ok(Some(_)) if saw_error => return,
+            Ok(_) => {}
+        }
+    }
+    panic!("no recovery after the disconnect (error seen: {saw_error})");
+}

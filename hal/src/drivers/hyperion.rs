@@ -701,6 +701,97 @@ impl FbgInterrogator for HyperionFbg {
     }
 }
 
+#[derive(Debug, Default)]
+struct StreamSlot {
+    frame: Option<PeakFrame>,
+    error: Option<HyperionError>,
+    stop: bool,
+}
+
+/// The [`FbgInterrogator`] driver on the streaming port: a background thread receives every
+/// pushed acquisition (reconnecting after a failure) and keeps the newest;
+/// [`FbgInterrogator::read`] never blocks and returns the newest acquisition not returned
+/// before, mapped with [`map_peaks`]. A failure is reported once by the next `read`; older
+/// acquisitions than the newest are dropped (the controller wants the freshest shape).
+#[derive(Debug)]
+pub struct HyperionFbgStream {
+    slot: std::sync::Arc<std::sync::Mutex<StreamSlot>>,
+    cal: FbgCalibration,
+    device: String,
+    seq: u64,
+}
+
+impl HyperionFbgStream {
+    /// Connects to the streaming port at `addr` (normally `(instrument_ip, STREAM_PEAKS_PORT)`)
+    /// and starts the receiver thread. `timeout` bounds each wait for a frame; a silent
+    /// stream is reported as [`HyperionError::Timeout`].
+    pub fn connect(addr: impl ToSocketAddrs, cal: FbgCalibration, timeout: Duration) -> Result<Self, HyperionError> {
+        let mut stream = HyperionStream::connect(addr, timeout)?;
+        let device = stream.link.device.clone();
+        let slot = std::sync::Arc::new(std::sync::Mutex::new(StreamSlot::default()));
+        let s2 = slot.clone();
+        let pause = timeout.min(Duration::from_millis(100));
+        std::thread::Builder::new()
+            .name("hyperion-stream".into())
+            .spawn(move || loop {
+                let r = stream.next_frame();
+                let Ok(mut g) = s2.lock() else { return };
+                if g.stop {
+                    return;
+                }
+                let failed = r.is_err();
+                match r {
+                    Ok(f) => g.frame = Some(f),
+                    Err(e) => {
+                        g.error.get_or_insert(e);
+                    }
+                }
+                drop(g);
+                if failed {
+                    std::thread::sleep(pause);
+                }
+            })
+            .map_err(|e| HyperionError::Disconnected { device: device.clone(), source: e })?;
+        Ok(Self { slot, cal, device, seq: 0 })
+    }
+}
+
+impl Drop for HyperionFbgStream {
+    fn drop(&mut self) {
+        if let Ok(mut g) = self.slot.lock() {
+            g.stop = true; // the thread exits after its current wait (at most one timeout)
+        }
+    }
+}
+
+impl FbgInterrogator for HyperionFbgStream {
+    type Error = HyperionError;
+
+    fn read(&mut self, now: Stamp) -> Result<Option<FbgSample>, HyperionError> {
+        let mut g = self.slot.lock().map_err(|_| HyperionError::Disconnected {
+            device: self.device.clone(),
+            source: io::Error::other("stream thread panicked"),
+        })?;
+        if let Some(f) = g.frame.take() {
+            g.error = None;
+            drop(g);
+            if f.channels.len() < self.cal.n_cores() {
+                return Err(HyperionError::Configuration {
+                    device: self.device.clone(),
+                    detail: format!("stream has {} channels but the fibre calibration has {} cores", f.channels.len(), self.cal.n_cores()),
+                });
+            }
+            let s = map_peaks(&f, &self.cal, Stamp::new(now.t_ns, self.seq));
+            self.seq += 1;
+            return Ok(Some(s));
+        }
+        match g.error.take() {
+            Some(e) => Err(e),
+            None => Ok(None),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
