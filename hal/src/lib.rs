@@ -12,7 +12,7 @@
 //! * [`SensorFrame`]: everything one controller step sees.
 //! * [`drivers`]: protocol drivers for the physical robot: the Luna / Micron Optics Hyperion
 //!   FBG interrogator (TCP), ROBOTIS Dynamixel Protocol 2.0 motors (serial), and an
-//!   MJPEG-over-HTTP camera (plus the pure YUYV conversion for V4L2 capture).
+//!   MJPEG-over-HTTP camera, and V4L2 capture (YUYV, MJPEG) behind the `v4l2` feature.
 //! * [`emulator`]: protocol-faithful device servers (Hyperion TCP server, Dynamixel servo
 //!   bus device, MJPEG HTTP server), generic over backend traits so the twin can drive them.
 //!

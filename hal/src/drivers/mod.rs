@@ -8,6 +8,8 @@
 //!   pseudo-terminal on Unix).
 //! * [`mjpeg`]: MJPEG-over-HTTP camera ([`mjpeg::MjpegCamera`]), multipart parser, JPEG codec
 //!   and V4L2 pixel conversions.
+//! * `v4l2` (feature `v4l2`, Linux): V4L2 memory-mapped capture in YUYV or MJPEG
+//!   (`v4l2::V4l2Camera`).
 //!
 //! None of these needs a system library beyond the C library.
 
@@ -15,3 +17,5 @@ pub mod dynamixel;
 pub mod hyperion;
 pub mod mjpeg;
 pub mod serial;
+#[cfg(all(feature = "v4l2", target_os = "linux"))]
+pub mod v4l2;
