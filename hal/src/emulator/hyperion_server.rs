@@ -134,6 +134,8 @@ fn accept_loop<S: PeakSource>(l: TcpListener, sh: Arc<Shared<S>>, command: bool)
                 let sh2 = sh.clone();
                 let kick = sh.kick.load(Ordering::SeqCst);
                 let r = std::thread::Builder::new().name("hyperion-conn".into()).spawn(move || {
+                    // Accepted sockets inherit non-blocking mode on some platforms.
+                    let _ = s.set_nonblocking(false);
                     let _ = s.set_nodelay(true);
                     if command {
                         serve_commands(s, &sh2, kick)
