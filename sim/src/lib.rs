@@ -2,6 +2,9 @@
 //!
 //! * [`config`]: the scenario sections the twin reads.
 //! * [`phantom`]: phantom meshes and centrelines.
+//! * [`mesh_io`]: OBJ / STL import, OBJ export, centreline CSV, mesh checks and repairs.
+//! * [`body`]: the endoscope's body: Cosserat chain of rapier links, tendons, wheels, motors.
+//! * [`validate_physics`]: the physics validation suite and benchmark.
 //! * [`truth`]: ground truth (sim-only; never seen by the controller).
 //! * [`rng`]: the scenario's seeded generator and its named streams.
 //!
@@ -10,7 +13,10 @@
 
 #![warn(missing_docs)]
 
+pub mod body;
 pub mod config;
+pub mod mesh_io;
 pub mod phantom;
 pub mod rng;
 pub mod truth;
+pub mod validate_physics;

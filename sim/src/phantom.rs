@@ -1,10 +1,16 @@
 //! Phantoms: the lumen the endoscope navigates, as a triangle mesh with inward normals plus
 //! its centreline.
 //!
-//! (Interface types. The generators, the built-in phantoms of Tasks 1-3 and mesh import are
-//! built under issue 3.)
+//! * [`Phantom::builtin`]: the phantoms of the paper's Tasks 1-3 (diameter 50 mm, over 1 m long).
+//! * [`Phantom::generate`]: a tube swept along a Catmull-Rom centreline spline with a radius
+//!   profile, optional haustral folds (raised-cosine annular ridges) and a closed far end.
+//! * [`Phantom::from_config`]: built-in, generated or imported (OBJ / STL, see [`crate::mesh_io`]).
+//! * [`Centreline::project`]: arc length reached by a point (the progress measure).
 
-use crate::config::Material;
+use std::path::{Path, PathBuf};
+
+use crate::config::{BuiltinPhantom, FoldConfig, GeneratorConfig, Material, PhantomConfig};
+use crate::mesh_io;
 
 /// A triangle mesh, in metres. Triangles wind counter-clockwise when seen from inside the
 /// lumen, so their normals point inwards (towards the centreline).
@@ -38,4 +44,574 @@ pub struct Phantom {
     pub centreline: Centreline,
     /// Surface appearance.
     pub material: Material,
+    /// Repairs applied while loading an external mesh (empty for generated phantoms), in words.
+    pub repairs: Vec<String>,
+}
+
+/// Why a phantom could not be built or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PhantomError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A file's content is malformed.
+    #[error("{path}: line {line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line (0 for binary files).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// The mesh is unusable as a lumen (and no repair applies).
+    #[error("{path}: invalid mesh: {message}")]
+    InvalidMesh {
+        /// The file (or the phantom's name for generated meshes).
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A generator or centreline parameter is out of range.
+    #[error("phantom parameter `{field}`: {message}")]
+    InvalidParameter {
+        /// The offending field.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Distance kept before the far end of the lumen for the goal, in metres.
+pub const GOAL_MARGIN_M: f64 = 0.03;
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+fn normalize(a: [f64; 3]) -> [f64; 3] {
+    let n = norm(a);
+    if n > 0.0 {
+        scale(a, 1.0 / n)
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
+impl Centreline {
+    /// Builds a centreline from points (entry first), computing arc lengths; `radius_m` is
+    /// the lumen radius per point.
+    pub fn from_points(points: Vec<[f64; 3]>, radius_m: Vec<f64>) -> Self {
+        let mut s = Vec::with_capacity(points.len());
+        let mut acc = 0.0;
+        for i in 0..points.len() {
+            if i > 0 {
+                acc += norm(sub(points[i], points[i - 1]));
+            }
+            s.push(acc);
+        }
+        Self { points, s_m: s, radius_m }
+    }
+
+    /// Total arc length, in metres.
+    pub fn length_m(&self) -> f64 {
+        self.s_m.last().copied().unwrap_or(0.0)
+    }
+
+    /// Projects a point onto the centreline polyline: returns (arc length of the closest
+    /// point, distance to it), both in metres.
+    pub fn project(&self, p: [f64; 3]) -> (f64, f64) {
+        let n = self.points.len();
+        if n == 0 {
+            return (0.0, norm(p));
+        }
+        if n == 1 {
+            return (0.0, norm(sub(p, self.points[0])));
+        }
+        let mut best = (0.0, f64::INFINITY);
+        for i in 0..n - 1 {
+            let a = self.points[i];
+            let ab = sub(self.points[i + 1], a);
+            let l2 = dot(ab, ab);
+            let t = if l2 > 0.0 { (dot(sub(p, a), ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
+            let q = add(a, scale(ab, t));
+            let d = norm(sub(p, q));
+            if d < best.1 {
+                best = (self.s_m[i] + t * (self.s_m[i + 1] - self.s_m[i]), d);
+            }
+        }
+        best
+    }
+
+    /// Index of the segment containing arc length `s` and the fraction within it.
+    fn locate(&self, s: f64) -> (usize, f64) {
+        let n = self.points.len();
+        if n < 2 {
+            return (0, 0.0);
+        }
+        let s = s.clamp(0.0, self.length_m());
+        let i = match self.s_m.binary_search_by(|v| v.partial_cmp(&s).unwrap_or(std::cmp::Ordering::Less)) {
+            Ok(i) => i.min(n - 2),
+            Err(i) => i.saturating_sub(1).min(n - 2),
+        };
+        let ds = self.s_m[i + 1] - self.s_m[i];
+        (i, if ds > 0.0 { (s - self.s_m[i]) / ds } else { 0.0 })
+    }
+
+    /// The point at arc length `s` (clamped to the ends), in metres.
+    pub fn point_at(&self, s: f64) -> [f64; 3] {
+        if self.points.is_empty() {
+            return [0.0; 3];
+        }
+        if self.points.len() == 1 {
+            return self.points[0];
+        }
+        let (i, t) = self.locate(s);
+        add(self.points[i], scale(sub(self.points[i + 1], self.points[i]), t))
+    }
+
+    /// Unit tangent at arc length `s`.
+    pub fn tangent_at(&self, s: f64) -> [f64; 3] {
+        if self.points.len() < 2 {
+            return [0.0, 0.0, 1.0];
+        }
+        let (i, _) = self.locate(s);
+        normalize(sub(self.points[i + 1], self.points[i]))
+    }
+
+    /// Lumen radius at arc length `s`, in metres.
+    pub fn radius_at(&self, s: f64) -> f64 {
+        if self.radius_m.len() != self.points.len() || self.points.len() < 2 {
+            return self.radius_m.first().copied().unwrap_or(0.025);
+        }
+        let (i, t) = self.locate(s);
+        self.radius_m[i] + t * (self.radius_m[i + 1] - self.radius_m[i])
+    }
+}
+
+/// Samples a centripetal-free (uniform) Catmull-Rom spline through `ctrl`, then resamples it
+/// at a uniform arc-length step `ds`.
+fn spline_resample(ctrl: &[[f64; 3]], ds: f64) -> Vec<[f64; 3]> {
+    let n = ctrl.len();
+    let mut dense = Vec::new();
+    let sub_steps = 64;
+    for i in 0..n - 1 {
+        let p0 = if i == 0 { sub(scale(ctrl[0], 2.0), ctrl[1]) } else { ctrl[i - 1] };
+        let p1 = ctrl[i];
+        let p2 = ctrl[i + 1];
+        let p3 = if i + 2 < n { ctrl[i + 2] } else { sub(scale(ctrl[n - 1], 2.0), ctrl[n - 2]) };
+        for k in 0..sub_steps {
+            let t = k as f64 / sub_steps as f64;
+            let t2 = t * t;
+            let t3 = t2 * t;
+            let mut p = [0.0; 3];
+            for d in 0..3 {
+                p[d] = 0.5
+                    * (2.0 * p1[d]
+                        + (-p0[d] + p2[d]) * t
+                        + (2.0 * p0[d] - 5.0 * p1[d] + 4.0 * p2[d] - p3[d]) * t2
+                        + (-p0[d] + 3.0 * p1[d] - 3.0 * p2[d] + p3[d]) * t3);
+            }
+            dense.push(p);
+        }
+    }
+    dense.push(ctrl[n - 1]);
+    let cl = Centreline::from_points(dense, Vec::new());
+    let total = cl.length_m();
+    let m = ((total / ds).ceil() as usize).max(1);
+    (0..=m).map(|k| cl.point_at(total * k as f64 / m as f64)).collect()
+}
+
+/// Radius at arc length `s` from the nominal radius, the optional profile and the folds.
+fn radius_profile(cfg: &GeneratorConfig, s: f64) -> f64 {
+    let mut r = cfg.radius_m;
+    let prof = &cfg.radius_profile;
+    if !prof.is_empty() {
+        r = if s <= prof[0][0] {
+            prof[0][1]
+        } else if s >= prof[prof.len() - 1][0] {
+            prof[prof.len() - 1][1]
+        } else {
+            let mut v = prof[0][1];
+            for w in prof.windows(2) {
+                if s >= w[0][0] && s <= w[1][0] {
+                    let t = if w[1][0] > w[0][0] { (s - w[0][0]) / (w[1][0] - w[0][0]) } else { 0.0 };
+                    v = w[0][1] + t * (w[1][1] - w[0][1]);
+                }
+            }
+            v
+        };
+    }
+    r - fold_height(cfg.folds.as_ref(), s)
+}
+
+/// Radial height of the haustral folds at arc length `s`: raised-cosine ridges of width
+/// `width_m` centred every `spacing_m` (the first one `spacing_m` past the entry).
+fn fold_height(folds: Option<&FoldConfig>, s: f64) -> f64 {
+    let Some(f) = folds else { return 0.0 };
+    if f.spacing_m <= 0.0 || f.width_m <= 0.0 || s < 0.5 * f.spacing_m {
+        return 0.0;
+    }
+    let k = (s / f.spacing_m).round();
+    if k < 1.0 {
+        return 0.0;
+    }
+    let d = (s - k * f.spacing_m).abs();
+    if d >= 0.5 * f.width_m {
+        0.0
+    } else {
+        f.height_m * 0.5 * (1.0 + (std::f64::consts::TAU * d / f.width_m).cos())
+    }
+}
+
+impl Phantom {
+    /// One of the built-in phantoms of the paper's tasks.
+    ///
+    /// * Task 1: feature-less silicone tube, gentle planar S-curve, 1.23 m.
+    /// * Task 2: feature-less silicone tube, a tighter 3-D (out-of-plane) curve, 1.2 m.
+    /// * Task 3: colonoscopy-training layout (rectum, sigmoid, descending colon, splenic
+    ///   flexure, transverse colon, hepatic flexure, ascending colon, caecum) with haustral
+    ///   folds, mucosa material, about 1.5 m.
+    ///
+    /// All are 50 mm in diameter, enter at the origin along +z (gravity is -y) and are closed
+    /// at the far end.
+    pub fn builtin(name: BuiltinPhantom) -> Phantom {
+        let (cfg, label, material) = builtin_config(name);
+        match Self::generate(&cfg, label, material) {
+            Ok(p) => p,
+            // The built-in parameters are constants validated by the tests; this branch only
+            // exists so that no panic path remains.
+            Err(_) => Phantom {
+                name: label.into(),
+                mesh: TriMesh::default(),
+                centreline: Centreline::default(),
+                material,
+                repairs: vec!["generation failed".into()],
+            },
+        }
+    }
+
+    /// Generates a tubular phantom from a centreline spline and a radius profile.
+    pub fn generate(cfg: &GeneratorConfig, name: &str, material: Material) -> Result<Phantom, PhantomError> {
+        if cfg.centreline.len() < 2 {
+            return Err(PhantomError::InvalidParameter { field: "centreline", message: "needs at least 2 points".into() });
+        }
+        if !(cfg.radius_m > 0.0) {
+            return Err(PhantomError::InvalidParameter { field: "radius_m", message: format!("must be > 0, got {}", cfg.radius_m) });
+        }
+        if !(cfg.ring_spacing_m > 0.0) {
+            return Err(PhantomError::InvalidParameter { field: "ring_spacing_m", message: "must be > 0".into() });
+        }
+        if cfg.ring_vertices < 6 {
+            return Err(PhantomError::InvalidParameter { field: "ring_vertices", message: "must be >= 6".into() });
+        }
+        if cfg.centreline.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(PhantomError::InvalidParameter { field: "centreline", message: "non-finite coordinate".into() });
+        }
+        let pts = spline_resample(&cfg.centreline, cfg.ring_spacing_m.min(0.004));
+        let cl0 = Centreline::from_points(pts, Vec::new());
+        let radii: Vec<f64> = cl0.s_m.iter().map(|&s| radius_profile(cfg, s)).collect();
+        if radii.iter().any(|r| !(*r > 0.0)) {
+            return Err(PhantomError::InvalidParameter { field: "folds.height_m", message: "folds close the lumen".into() });
+        }
+        let cl = Centreline { radius_m: radii, ..cl0 };
+        let mesh = sweep_tube(&cl, cfg.ring_vertices as usize, cfg.closed_end);
+        Ok(Phantom { name: name.into(), mesh, centreline: cl, material, repairs: Vec::new() })
+    }
+
+    /// Builds the phantom a scenario names. Relative mesh paths are resolved against
+    /// `base_dir` (the scenario file's folder).
+    pub fn from_config(cfg: &PhantomConfig, base_dir: &Path) -> Result<Phantom, PhantomError> {
+        match cfg {
+            PhantomConfig::Builtin { name } => Ok(Self::builtin(*name)),
+            PhantomConfig::Generated(g) => Self::generate(g, "generated", Material::Silicone),
+            PhantomConfig::Mesh { path, centreline, scale } => {
+                let mesh_path = base_dir.join(path);
+                let cl_path = centreline.as_ref().map(|c| base_dir.join(c));
+                Self::from_mesh_file(&mesh_path, cl_path.as_deref(), *scale)
+            }
+        }
+    }
+
+    /// Loads an external mesh (OBJ or STL), checks and repairs it (see [`mesh_io::check_and_repair`]),
+    /// and reads its centreline from `centreline` (CSV) or extracts one from the mesh.
+    pub fn from_mesh_file(path: &Path, centreline: Option<&Path>, scale_to_m: f64) -> Result<Phantom, PhantomError> {
+        if !(scale_to_m > 0.0 && scale_to_m.is_finite()) {
+            return Err(PhantomError::InvalidParameter { field: "scale", message: format!("must be > 0, got {scale_to_m}") });
+        }
+        let mut mesh = mesh_io::read_mesh(path)?;
+        for v in &mut mesh.vertices {
+            *v = scale(*v, scale_to_m);
+        }
+        let mut repairs = Vec::new();
+        mesh_io::check_and_repair(&mut mesh, path, &mut repairs)?;
+        let cl = match centreline {
+            Some(c) => {
+                let pts = mesh_io::read_centreline_csv(c)?;
+                if pts.len() < 2 {
+                    return Err(PhantomError::Parse { path: c.into(), line: 0, message: "a centreline needs at least 2 points".into() });
+                }
+                let mut cl = Centreline::from_points(pts, Vec::new());
+                cl.radius_m = mesh_io::radii_from_mesh(&mesh, &cl);
+                cl
+            }
+            None => mesh_io::extract_centreline(&mesh, path)?,
+        };
+        mesh_io::orient_inward(&mut mesh, &cl, path, &mut repairs)?;
+        for r in &repairs {
+            tracing::warn!(file = %path.display(), "mesh repair: {r}");
+        }
+        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "mesh".into());
+        Ok(Phantom { name, mesh, centreline: cl, material: Material::Silicone, repairs })
+    }
+
+    /// Arc length of the goal along the centreline: the end of the lumen (the caecum) minus
+    /// [`GOAL_MARGIN_M`], in metres.
+    pub fn goal_s_m(&self) -> f64 {
+        (self.centreline.length_m() - GOAL_MARGIN_M).max(0.0)
+    }
+
+    /// Writes the mesh as a Wavefront OBJ (metres).
+    pub fn write_obj(&self, path: &Path) -> Result<(), PhantomError> {
+        mesh_io::write_obj(&self.mesh, path, &self.name)
+    }
+
+    /// Writes the centreline as CSV (`s_m,x,y,z,radius_m` with a header line).
+    pub fn write_centreline_csv(&self, path: &Path) -> Result<(), PhantomError> {
+        mesh_io::write_centreline_csv(&self.centreline, path)
+    }
+
+    /// Entry point and initial unit direction of the lumen (the centreline's first point and
+    /// tangent).
+    pub fn entry(&self) -> ([f64; 3], [f64; 3]) {
+        (self.centreline.point_at(0.0), self.centreline.tangent_at(0.0))
+    }
+}
+
+/// The generator parameters of a built-in phantom.
+pub fn builtin_config(name: BuiltinPhantom) -> (GeneratorConfig, &'static str, Material) {
+    let base = GeneratorConfig { radius_m: 0.025, closed_end: true, ring_spacing_m: 0.004, ring_vertices: 40, ..Default::default() };
+    match name {
+        BuiltinPhantom::Task1 => (
+            GeneratorConfig {
+                centreline: vec![
+                    [0.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.25],
+                    [0.04, 0.0, 0.45],
+                    [0.10, 0.0, 0.65],
+                    [0.10, 0.0, 0.85],
+                    [0.04, 0.0, 1.05],
+                    [0.0, 0.0, 1.25],
+                ],
+                ..base
+            },
+            "task1",
+            Material::Silicone,
+        ),
+        BuiltinPhantom::Task2 => (
+            GeneratorConfig {
+                centreline: vec![
+                    [0.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.25],
+                    [0.06, 0.04, 0.40],
+                    [0.16, 0.07, 0.46],
+                    [0.24, 0.04, 0.56],
+                    [0.22, -0.02, 0.70],
+                    [0.12, -0.04, 0.78],
+                    [0.04, 0.0, 0.90],
+                    [0.06, 0.05, 1.04],
+                    [0.12, 0.06, 1.14],
+                ],
+                ..base
+            },
+            "task2",
+            Material::Silicone,
+        ),
+        BuiltinPhantom::Task3 => (
+            GeneratorConfig {
+                centreline: vec![
+                    // rectum
+                    [0.0, 0.0, 0.0],
+                    [0.0, 0.0, 0.22],
+                    // sigmoid
+                    [0.04, 0.02, 0.34],
+                    [0.0, 0.04, 0.44],
+                    [-0.08, 0.03, 0.46],
+                    // descending colon
+                    [-0.15, 0.0, 0.53],
+                    [-0.17, 0.0, 0.66],
+                    // splenic flexure
+                    [-0.14, 0.01, 0.78],
+                    [-0.06, 0.02, 0.81],
+                    // transverse colon
+                    [0.04, -0.01, 0.78],
+                    [0.12, 0.0, 0.80],
+                    // hepatic flexure
+                    [0.18, 0.01, 0.74],
+                    // ascending colon
+                    [0.19, 0.0, 0.62],
+                    [0.18, 0.0, 0.50],
+                    // caecum
+                    [0.17, 0.0, 0.42],
+                ],
+                folds: Some(FoldConfig { spacing_m: 0.05, height_m: 0.004, width_m: 0.012 }),
+                ..base
+            },
+            "task3",
+            Material::Mucosa,
+        ),
+    }
+}
+
+/// Sweeps rings along the centreline with rotation-minimising (parallel-transport) frames;
+/// triangles wind so that their normals point inwards. The far end is capped when `closed`.
+fn sweep_tube(cl: &Centreline, nv: usize, closed: bool) -> TriMesh {
+    let n = cl.points.len();
+    let mut verts = Vec::with_capacity(n * nv + 1);
+    let mut tris = Vec::with_capacity(2 * n * nv + nv);
+    let t0 = cl.tangent_at(0.0);
+    let helper = if t0[1].abs() < 0.9 { [0.0, 1.0, 0.0] } else { [1.0, 0.0, 0.0] };
+    let mut u = normalize(cross(helper, t0));
+    let mut t_prev = t0;
+    for i in 0..n {
+        let t = if i + 1 < n { normalize(sub(cl.points[i + 1], cl.points[i])) } else { t_prev };
+        let tm = normalize(add(t, t_prev));
+        // parallel transport of u to the new tangent (double reflection would be finer; the
+        // step is small).
+        u = normalize(sub(u, scale(tm, dot(u, tm))));
+        let v = cross(tm, u);
+        let r = cl.radius_m[i];
+        for k in 0..nv {
+            let a = std::f64::consts::TAU * k as f64 / nv as f64;
+            let (sa, ca) = a.sin_cos();
+            verts.push(add(cl.points[i], add(scale(u, r * ca), scale(v, r * sa))));
+        }
+        t_prev = t;
+    }
+    for i in 0..n - 1 {
+        for k in 0..nv {
+            let a = (i * nv + k) as u32;
+            let b = (i * nv + (k + 1) % nv) as u32;
+            let c = ((i + 1) * nv + k) as u32;
+            let d = ((i + 1) * nv + (k + 1) % nv) as u32;
+            // (u, v, t) is right-handed, so (a, c, b) faces inward.
+            tris.push([a, c, b]);
+            tris.push([b, c, d]);
+        }
+    }
+    if closed {
+        let tip = add(cl.points[n - 1], scale(t_prev, 0.0));
+        let ci = verts.len() as u32;
+        verts.push(tip);
+        for k in 0..nv {
+            let a = ((n - 1) * nv + k) as u32;
+            let b = ((n - 1) * nv + (k + 1) % nv) as u32;
+            tris.push([a, b, ci]);
+        }
+    }
+    TriMesh { vertices: verts, triangles: tris }
+}
+
+impl TriMesh {
+    /// Unit normal of triangle `i` (by its winding) and its area, in m^2.
+    pub fn triangle_normal_area(&self, i: usize) -> ([f64; 3], f64) {
+        let t = self.triangles[i];
+        let a = self.vertices[t[0] as usize];
+        let b = self.vertices[t[1] as usize];
+        let c = self.vertices[t[2] as usize];
+        let n = cross(sub(b, a), sub(c, a));
+        let l = norm(n);
+        (if l > 0.0 { scale(n, 1.0 / l) } else { [0.0; 3] }, 0.5 * l)
+    }
+
+    /// Centroid of triangle `i`.
+    pub fn triangle_centroid(&self, i: usize) -> [f64; 3] {
+        let t = self.triangles[i];
+        let a = self.vertices[t[0] as usize];
+        let b = self.vertices[t[1] as usize];
+        let c = self.vertices[t[2] as usize];
+        scale(add(add(a, b), c), 1.0 / 3.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_are_long_wide_and_inward() {
+        for name in [BuiltinPhantom::Task1, BuiltinPhantom::Task2, BuiltinPhantom::Task3] {
+            let p = Phantom::builtin(name);
+            assert!(p.centreline.length_m() > 1.0, "{name:?} {}", p.centreline.length_m());
+            let rmax = p.centreline.radius_m.iter().cloned().fold(0.0, f64::max);
+            assert!((rmax - 0.025).abs() < 1e-12);
+            // Inward normals: the normal points towards the centreline.
+            let mut inward = 0;
+            let n = p.mesh.triangles.len();
+            for i in (0..n).step_by(97) {
+                let (nrm, _) = p.mesh.triangle_normal_area(i);
+                let c = p.mesh.triangle_centroid(i);
+                let (s, _) = p.centreline.project(c);
+                if dot(nrm, sub(p.centreline.point_at(s), c)) > 0.0 {
+                    inward += 1;
+                }
+            }
+            assert!(inward as f64 > 0.98 * (n / 97 + 1) as f64, "{name:?}: {inward}");
+            // The wall never comes near another part of the tube (no self-intersection).
+            let (goal, _) = (p.goal_s_m(), 0);
+            assert!(goal > 1.0);
+        }
+        assert_eq!(Phantom::builtin(BuiltinPhantom::Task3).material, Material::Mucosa);
+    }
+
+    #[test]
+    fn tube_segments_do_not_touch() {
+        for name in [BuiltinPhantom::Task1, BuiltinPhantom::Task2, BuiltinPhantom::Task3] {
+            let p = Phantom::builtin(name);
+            let cl = &p.centreline;
+            for i in (0..cl.points.len()).step_by(5) {
+                for j in (0..cl.points.len()).step_by(5) {
+                    if (cl.s_m[i] - cl.s_m[j]).abs() > 0.2 {
+                        let d = norm(sub(cl.points[i], cl.points[j]));
+                        assert!(d > 0.06, "{name:?}: s={} and s={} are {d} m apart", cl.s_m[i], cl.s_m[j]);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn projection_recovers_arc_length() {
+        let p = Phantom::builtin(BuiltinPhantom::Task1);
+        for s in [0.0, 0.3, 0.77, 1.1] {
+            let (s2, d) = p.centreline.project(p.centreline.point_at(s));
+            assert!((s2 - s).abs() < 1e-9 && d < 1e-9, "{s} {s2} {d}");
+        }
+    }
+
+    #[test]
+    fn folds_narrow_the_lumen() {
+        let p = Phantom::builtin(BuiltinPhantom::Task3);
+        let rmin = p.centreline.radius_m.iter().cloned().fold(1.0, f64::min);
+        assert!((rmin - 0.021).abs() < 2e-4, "{rmin}");
+    }
 }

@@ -1,0 +1,413 @@
+//! The endoscope's body in the twin: the Cosserat chain ([`rod`]), the tendon drive of the
+//! active section ([`tendon`]), the motors and friction wheels ([`wheels`]), assembled in
+//! [`ScopeBody`] inside a phantom.
+//!
+//! Geometry: the rod's proximal end (s = 0) is held on the phantom's entry axis (the
+//! centreline's first point and tangent) by the insertion drive; at t = 0 the distal
+//! `initial_insertion_m` of the rod is inside the phantom and the rest lies straight behind
+//! the entry in a guide tube (a frictionless tube 0.5 mm wider than the scope). Link frames:
+//! z along the rod towards the tip, x = d1, y = d2 with d2 along gravity at the start (so the
+//! camera's image "down" is the world's down when the tip is straight). Walls are fixed rapier
+//! trimesh colliders (one-sided, facing into the lumen) with the configured wall friction.
+
+pub mod rod;
+pub mod tendon;
+pub mod wheels;
+
+use std::collections::HashMap;
+
+use endotwin_hal::{DeviceError, ErrorKind, MotorCommand, MotorFaults, MotorLimits, MotorState, Motors, Stamp};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+
+use crate::config::{EndoscopeConfig, PhysicsConfig, TendonConfig, WheelConfig};
+use crate::phantom::{Centreline, Phantom, TriMesh};
+use crate::rng::SimRng;
+use crate::truth::{Contact, RodStrain, ScopeTruth};
+use rod::{BaseMode, Rod, RodParams, ROD_GROUP, WALL_GROUP};
+use tendon::TendonDrive;
+use wheels::MotorModel;
+
+/// Why the body could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BodyError {
+    /// A configuration value is out of range.
+    #[error("endoscope configuration `{field}`: {message}")]
+    InvalidConfig {
+        /// The offending field (`endoscope.links`, `physics.dt_s`, ...).
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// The phantom cannot be used as a collider.
+    #[error("phantom `{name}`: {message}")]
+    Phantom {
+        /// The phantom's name.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// The motors' error (the twin's motors only refuse non-finite commands).
+#[derive(Debug, thiserror::Error)]
+#[error("twin motors: {0}")]
+pub struct TwinMotorError(String);
+
+impl DeviceError for TwinMotorError {
+    fn kind(&self) -> ErrorKind {
+        ErrorKind::InvalidData
+    }
+    fn device(&self) -> &str {
+        "twin motors"
+    }
+}
+
+/// Clearance of the guide tube behind the entry, in metres.
+pub const GUIDE_CLEARANCE_M: f64 = 0.0005;
+
+/// The simulated endoscope inside its phantom.
+pub struct ScopeBody {
+    rod: Rod,
+    motors: MotorModel,
+    tendons: TendonDrive,
+    /// Active joints and the part of their Voronoi length inside the active section.
+    active_joints: Vec<(usize, f64)>,
+    dt_s: f64,
+    dt_ns: u64,
+    t_ns: u64,
+    centreline: Centreline,
+    entry_dir: Vector3<f64>,
+    initial_insertion_m: f64,
+    wall_colliders: Vec<ColliderHandle>,
+    collider_link: HashMap<ColliderHandle, usize>,
+    pending_cmd: [f64; 3],
+    halted: bool,
+}
+
+fn cfg_err(field: &'static str, message: impl Into<String>) -> BodyError {
+    BodyError::InvalidConfig { field, message: message.into() }
+}
+
+/// Frame at `origin` whose z is `dir` and whose y is as close as possible to `down`.
+pub fn frame_along(origin: Vector3<f64>, dir: Vector3<f64>, down: Vector3<f64>) -> Isometry3<f64> {
+    let z = dir.normalize();
+    let mut y = down - z * down.dot(&z);
+    if y.norm() < 1e-6 {
+        let alt = if z.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        y = alt - z * alt.dot(&z);
+    }
+    let y = y.normalize();
+    let x = y.cross(&z);
+    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
+}
+
+/// A straight tube mesh (inward normals) of `radius` from `a` to `b`.
+fn tube_mesh(frame: &Isometry3<f64>, z0: f64, z1: f64, radius: f64, nv: usize, rings: usize) -> TriMesh {
+    let mut m = TriMesh::default();
+    for i in 0..=rings {
+        let z = z0 + (z1 - z0) * i as f64 / rings as f64;
+        for k in 0..nv {
+            let a = std::f64::consts::TAU * k as f64 / nv as f64;
+            let p = frame * nalgebra::Point3::new(radius * a.cos(), radius * a.sin(), z);
+            m.vertices.push([p.x, p.y, p.z]);
+        }
+    }
+    for i in 0..rings {
+        for k in 0..nv {
+            let a = (i * nv + k) as u32;
+            let b = (i * nv + (k + 1) % nv) as u32;
+            let c = ((i + 1) * nv + k) as u32;
+            let d = ((i + 1) * nv + (k + 1) % nv) as u32;
+            m.triangles.push([a, c, b]);
+            m.triangles.push([b, c, d]);
+        }
+    }
+    m
+}
+
+/// Adds a fixed one-sided trimesh wall.
+pub fn add_wall(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<ColliderHandle, BodyError> {
+    let verts: Vec<Vector> = mesh.vertices.iter().map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
+    let col = ColliderBuilder::trimesh_with_flags(verts, mesh.triangles.clone(), TriMeshFlags::FIX_INTERNAL_EDGES)
+        .map_err(|e| BodyError::Phantom { name: name.into(), message: format!("trimesh collider: {e:?}") })?
+        .friction(friction as f32)
+        .friction_combine_rule(CoefficientCombineRule::Min)
+        .collision_groups(InteractionGroups::new(WALL_GROUP, ROD_GROUP, InteractionTestMode::And));
+    Ok(world.colliders.insert(col))
+}
+
+impl ScopeBody {
+    /// Builds the scope in `phantom`, its proximal end on the entry axis with
+    /// `scope.initial_insertion_m` already inside. `rng` is accepted for future randomised
+    /// parameters (the body uses no random draws today; it forks the `"body"` stream only).
+    pub fn new(
+        scope: &EndoscopeConfig,
+        tendon: &TendonConfig,
+        wheels: &WheelConfig,
+        physics: &PhysicsConfig,
+        limits: &MotorLimits,
+        phantom: &Phantom,
+        rng: &mut SimRng,
+    ) -> Result<ScopeBody, BodyError> {
+        let _ = rng.fork("body");
+        let length = scope.active_length_m + scope.passive_length_m;
+        if !(scope.active_length_m > 0.0 && scope.passive_length_m >= 0.0 && length.is_finite()) {
+            return Err(cfg_err("endoscope.active_length_m", "lengths must be positive and finite"));
+        }
+        if scope.links < 4 || scope.links > 1000 {
+            return Err(cfg_err("endoscope.links", format!("must be within 4..=1000, got {}", scope.links)));
+        }
+        if !(scope.diameter_m > 0.0) {
+            return Err(cfg_err("endoscope.diameter_m", "must be > 0"));
+        }
+        for (f, v) in [
+            ("endoscope.shaft_bending_stiffness_nm2", scope.shaft_bending_stiffness_nm2),
+            ("endoscope.active_bending_stiffness_nm2", scope.active_bending_stiffness_nm2),
+            ("endoscope.torsional_stiffness_nm2", scope.torsional_stiffness_nm2),
+            ("endoscope.linear_density_kg_per_m", scope.linear_density_kg_per_m),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(cfg_err(f, format!("must be > 0, got {v}")));
+            }
+        }
+        if !(scope.damping_ratio >= 0.0) {
+            return Err(cfg_err("endoscope.damping_ratio", "must be >= 0"));
+        }
+        if !(scope.initial_insertion_m >= 0.0 && scope.initial_insertion_m <= length) {
+            return Err(cfg_err("endoscope.initial_insertion_m", format!("must be within 0..={length}")));
+        }
+        if !(physics.dt_s > 0.0 && physics.dt_s <= 0.01) {
+            return Err(cfg_err("physics.dt_s", format!("must be within (0, 0.01] s, got {}", physics.dt_s)));
+        }
+        if physics.gravity_m_s2.iter().any(|g| !g.is_finite()) {
+            return Err(cfg_err("physics.gravity_m_s2", "must be finite"));
+        }
+        if phantom.centreline.points.len() < 2 || phantom.mesh.triangles.is_empty() {
+            return Err(BodyError::Phantom { name: phantom.name.clone(), message: "needs a mesh and a centreline of at least 2 points".into() });
+        }
+        let n = scope.links as usize;
+        let l = length / n as f64;
+        let ei: Vec<f64> = (0..n)
+            .map(|i| {
+                let c = (i as f64 + 0.5) * l;
+                if c > scope.passive_length_m {
+                    scope.active_bending_stiffness_nm2
+                } else {
+                    scope.shaft_bending_stiffness_nm2
+                }
+            })
+            .collect();
+        let params = RodParams {
+            length_m: length,
+            links: n,
+            radius_m: 0.5 * scope.diameter_m,
+            ei_nm2: ei,
+            gj_nm2: scope.torsional_stiffness_nm2,
+            linear_density_kg_per_m: scope.linear_density_kg_per_m,
+            damping_ratio: scope.damping_ratio,
+            inertia_scale: DEFAULT_INERTIA_SCALE,
+            friction: physics.wall_friction,
+        };
+        let (p0, t0) = phantom.entry();
+        let entry_dir = Vector3::from(t0).normalize();
+        let g = Vector3::from(physics.gravity_m_s2);
+        let down = if g.norm() > 0.0 { g } else { -Vector3::y() };
+        let behind = length - scope.initial_insertion_m;
+        let anchor = frame_along(Vector3::from(p0) - entry_dir * behind, entry_dir, down);
+        let max_force = wheels::wheel_force_limit_n(wheels);
+        let mut rod = Rod::new(params, anchor, BaseMode::Wheels { max_force_n: max_force }, physics.gravity_m_s2, physics.dt_s, physics.solver_iterations as usize);
+        for (i, h) in rod.colliders.iter().enumerate() {
+            if let Some(c) = rod.world.colliders.get_mut(*h) {
+                c.user_data = i as u128;
+            }
+        }
+        let collider_link: HashMap<ColliderHandle, usize> = rod.colliders.iter().enumerate().map(|(i, h)| (*h, i)).collect();
+        let wall = add_wall(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
+        let guide_frame = frame_along(Vector3::from(p0), entry_dir, down);
+        let guide_len = behind + 0.1;
+        let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 16, ((guide_len / 0.05).ceil() as usize).max(1));
+        let guide_h = add_wall(&mut rod.world, &guide, 0.0, "guide tube")?;
+        // Active joints: the share of each joint's Voronoi cell inside the active section.
+        let s_active = scope.passive_length_m;
+        let mut active_joints = Vec::new();
+        for j in 1..n {
+            let s = j as f64 * l;
+            let lo = (s - 0.5 * l).max(s_active);
+            let hi = (s + 0.5 * l).min(length);
+            if hi > lo + 1e-12 {
+                active_joints.push((j, hi - lo));
+            }
+        }
+        let q0 = [0.0, 0.0, scope.initial_insertion_m];
+        Ok(ScopeBody {
+            rod,
+            motors: MotorModel::new(limits, q0),
+            tendons: TendonDrive::new(tendon, scope.active_length_m),
+            active_joints,
+            dt_s: physics.dt_s,
+            dt_ns: (physics.dt_s * 1e9).round() as u64,
+            t_ns: 0,
+            centreline: phantom.centreline.clone(),
+            entry_dir,
+            initial_insertion_m: scope.initial_insertion_m,
+            wall_colliders: vec![wall, guide_h],
+            collider_link,
+            pending_cmd: [0.0; 3],
+            halted: false,
+        })
+    }
+
+    /// Advances exactly `physics.dt_s`: motors track `motor_velocity_cmd` (clamped to the
+    /// limits, first-order lag), tendons set the active section's rest curvature, the wheels
+    /// push the shaft (Coulomb-limited), and rapier integrates the chain with its contacts.
+    pub fn step(&mut self, motor_velocity_cmd: [f64; 3]) {
+        let cmd = if motor_velocity_cmd.iter().all(|v| v.is_finite()) { motor_velocity_cmd } else { [0.0; 3] };
+        self.motors.step(cmd, self.dt_s);
+        let kappa = self.tendons.update([self.motors.position[0], self.motors.position[1]]);
+        for &(j, w) in &self.active_joints {
+            self.rod.set_rest(j, [kappa[0] * w, kappa[1] * w, 0.0]);
+        }
+        self.rod.set_drive_speed(self.motors.velocity[2]);
+        self.rod.step();
+        self.t_ns += self.dt_ns;
+    }
+
+    /// Steps with the last command given through the [`Motors`] trait.
+    pub fn step_pending(&mut self) {
+        let c = if self.halted { [0.0; 3] } else { self.pending_cmd };
+        self.step(c);
+    }
+
+    /// Encoder readings: (positions [q1 rad, q2 rad, q3 m], velocities).
+    pub fn motor_state(&self) -> ([f64; 3], [f64; 3]) {
+        (self.motors.position, self.motors.velocity)
+    }
+
+    /// Simulated time, in nanoseconds.
+    pub fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+
+    /// The underlying rod (read-only).
+    pub fn rod(&self) -> &Rod {
+        &self.rod
+    }
+
+    /// True insertion of the shaft past the entry, in metres.
+    pub fn insertion_m(&self) -> f64 {
+        let base = self.rod.base_pose().translation.vector;
+        self.initial_insertion_m + (base - self.rod.anchor_frame.translation.vector).dot(&self.entry_dir)
+    }
+
+    /// The complete ground truth at this instant.
+    pub fn truth(&self) -> ScopeTruth {
+        let p = &self.rod.params;
+        let n = p.links;
+        let l = p.link_length_m();
+        let links = self.rod.link_poses();
+        let tip = self.rod.tip_pose();
+        let base = self.rod.base_pose();
+        let mut strain = Vec::with_capacity(n - 1);
+        let mut joint_points = Vec::with_capacity(n - 1);
+        for j in 1..n {
+            let w = self.rod.joint_rotation(j);
+            let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * l);
+            let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * l);
+            let centre_dist = (links[j].translation.vector - links[j - 1].translation.vector).norm();
+            strain.push(RodStrain { s_m: j as f64 * l, kappa: [w.x / l, w.y / l], tau: w.z / l, axial: centre_dist / l - 1.0 });
+            let m = nalgebra::center(&a, &b);
+            joint_points.push([m.x, m.y, m.z]);
+        }
+        let (eb, et) = self.rod.energies(false);
+        let contacts = self.contacts();
+        let max_pen = contacts.iter().map(|c| c.penetration_m).fold(0.0, f64::max);
+        let tip_p = tip.translation.vector;
+        let (progress, _) = self.centreline.project([tip_p.x, tip_p.y, tip_p.z]);
+        ScopeTruth {
+            t_ns: self.t_ns,
+            links,
+            camera: tip,
+            base,
+            strain,
+            joint_points_m: joint_points,
+            bending_energy_j: eb,
+            torsion_energy_j: et,
+            contacts,
+            max_penetration_m: max_pen,
+            insertion_m: self.insertion_m(),
+            progress_m: progress,
+            q: self.motors.position,
+        }
+    }
+
+    /// Current wall contacts (points within the contact prediction distance that carry a
+    /// force or overlap), with their normal forces (solver impulse / dt).
+    pub fn contacts(&self) -> Vec<Contact> {
+        let mut out = Vec::new();
+        let w = &self.rod.world;
+        for pair in w.narrow_phase.contact_pairs() {
+            let (c1, c2) = (pair.collider1, pair.collider2);
+            let (link, link_is_1) = match (self.collider_link.get(&c1), self.collider_link.get(&c2)) {
+                (Some(i), None) if self.wall_colliders.contains(&c2) => (*i, true),
+                (None, Some(i)) if self.wall_colliders.contains(&c1) => (*i, false),
+                _ => continue,
+            };
+            let PairContacts::Rigid(rc) = &pair.contacts else { continue };
+            let Some(col) = w.colliders.get(if link_is_1 { c1 } else { c2 }) else { continue };
+            let pose = col.position();
+            for m in &rc.manifolds {
+                for pt in &m.points {
+                    let f = pt.data.impulse as f64 / self.dt_s;
+                    let pen = (-pt.dist as f64).max(0.0);
+                    if f <= 0.0 && pen <= 0.0 {
+                        continue;
+                    }
+                    let local = if link_is_1 { pt.local_p1 } else { pt.local_p2 };
+                    let wp = if link_is_1 {
+                        pose.transform_point(local)
+                    } else {
+                        // local_p2 is in collider 2's frame, i.e. the link when link_is_1 is false.
+                        pose.transform_point(local)
+                    };
+                    out.push(Contact { link, point_m: [wp.x as f64, wp.y as f64, wp.z as f64], normal_force_n: f, penetration_m: pen });
+                }
+            }
+        }
+        out.sort_by(|a, b| a.link.cmp(&b.link).then(a.point_m[0].total_cmp(&b.point_m[0])));
+        out
+    }
+}
+
+/// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]).
+pub const DEFAULT_INERTIA_SCALE: f64 = 1.0;
+
+impl Motors for ScopeBody {
+    type Error = TwinMotorError;
+
+    fn state(&mut self) -> Result<MotorState, Self::Error> {
+        Ok(MotorState {
+            stamp: Stamp { t_ns: self.t_ns, seq: self.t_ns / self.dt_ns.max(1) },
+            position: self.motors.position,
+            velocity: self.motors.velocity,
+            enabled: [!self.halted; 3],
+            faults: [MotorFaults::default(); 3],
+        })
+    }
+
+    fn command(&mut self, cmd: &MotorCommand) -> Result<(), Self::Error> {
+        if !cmd.is_finite() {
+            return Err(TwinMotorError(format!("non-finite velocity command {:?}", cmd.velocity)));
+        }
+        self.pending_cmd = cmd.velocity;
+        self.halted = false;
+        Ok(())
+    }
+
+    fn halt(&mut self) -> Result<(), Self::Error> {
+        self.pending_cmd = [0.0; 3];
+        self.halted = true;
+        Ok(())
+    }
+}
