@@ -215,11 +215,48 @@ pub fn check_and_repair(mesh: &mut TriMesh, path: &Path, repairs: &mut Vec<Strin
         return Err(invalid(
             path,
             format!(
-                "open seam: {} boundary loops ({} boundary edges); a lumen has at most 2 (entry and far end)",
+                "open seam: {} boundary loops ({} boundary vertices); a lumen has at most 2 (entry and far end)",
                 loops.len(),
                 loops.iter().map(|l| l.len()).sum::<usize>()
             ),
         ));
+    }
+    // Each opening must be a simple, ring-like loop: every boundary vertex on exactly two
+    // boundary edges, and all of them about equally far from the loop's centroid.
+    let mut degree: HashMap<u32, usize> = HashMap::new();
+    for ((a, b), c) in edge_uses(mesh) {
+        if c == 1 {
+            *degree.entry(a).or_insert(0) += 1;
+            *degree.entry(b).or_insert(0) += 1;
+        }
+    }
+    for lp in &loops {
+        let bad = lp.iter().filter(|v| degree.get(v).copied().unwrap_or(0) != 2).count();
+        let n = lp.len() as f64;
+        let c = lp.iter().fold([0.0; 3], |acc, &v| {
+            let p = mesh.vertices[v as usize];
+            [acc[0] + p[0] / n, acc[1] + p[1] / n, acc[2] + p[2] / n]
+        });
+        let d: Vec<f64> = lp
+            .iter()
+            .map(|&v| {
+                let p = mesh.vertices[v as usize];
+                ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()
+            })
+            .collect();
+        let mean = d.iter().sum::<f64>() / n;
+        let max = d.iter().cloned().fold(0.0, f64::max);
+        if bad > 0 || max > 1.3 * mean {
+            return Err(invalid(
+                path,
+                format!(
+                    "open seam: a boundary of {} vertices is not a ring-shaped opening ({} vertices on more than 2 boundary edges, max/mean distance to its centre {:.2})",
+                    lp.len(),
+                    bad,
+                    if mean > 0.0 { max / mean } else { f64::INFINITY }
+                ),
+            ));
+        }
     }
     let nonmanifold = edge_uses(mesh).values().filter(|&&c| c > 2).count();
     if nonmanifold > 0 {
@@ -359,7 +396,25 @@ pub fn extract_centreline(mesh: &TriMesh, path: &Path) -> Result<Centreline, Pha
     if pts.len() < 2 {
         return Err(invalid(path, "could not extract a centreline (mesh too small or not a tube)"));
     }
-    Ok(Centreline::from_points(pts, radii))
+    // Smooth the bin centroids (moving average over 9 bins, ends kept) and keep every 4th:
+    // binned centroids of a triangulated surface zigzag, which would inflate the length.
+    let w = 4usize;
+    let n = pts.len();
+    let smooth: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            let lo = i.saturating_sub(w).max(if i < w { 0 } else { i - w });
+            let hi = (i + w).min(n - 1);
+            let k = (i - lo).min(hi - i);
+            let (lo, hi) = (i - k, i + k);
+            let m = (hi - lo + 1) as f64;
+            (lo..=hi).fold([0.0; 3], |a, j| [a[0] + pts[j][0] / m, a[1] + pts[j][1] / m, a[2] + pts[j][2] / m])
+        })
+        .collect();
+    let mut keep: Vec<usize> = (0..n).step_by(4).collect();
+    if keep.last() != Some(&(n - 1)) {
+        keep.push(n - 1);
+    }
+    Ok(Centreline::from_points(keep.iter().map(|&i| smooth[i]).collect(), keep.iter().map(|&i| radii[i]).collect()))
 }
 
 /// Mean distance of the mesh's vertices to each centreline point they project nearest to.

@@ -525,7 +525,7 @@ fn sweep_tube(cl: &Centreline, nv: usize, closed: bool) -> TriMesh {
         for k in 0..nv {
             let a = ((n - 1) * nv + k) as u32;
             let b = ((n - 1) * nv + (k + 1) % nv) as u32;
-            tris.push([a, b, ci]);
+            tris.push([b, a, ci]);
         }
     }
     TriMesh { vertices: verts, triangles: tris }

@@ -56,6 +56,10 @@ impl Check {
 /// equilibrium itself does not depend on them).
 pub const STATIC_ITERATIONS: usize = 16;
 
+/// Viscous damping used to settle the static checks, in 1/s (about critical for the first
+/// cantilever mode; statics do not depend on it).
+pub const SETTLE_DAMPING_PER_S: f64 = 8.0;
+
 /// The rod of the default endoscope (uniform shaft stiffness unless `with_active`).
 pub fn default_rod_params(scope: &EndoscopeConfig, with_active: bool) -> RodParams {
     let n = scope.links as usize;
@@ -79,6 +83,9 @@ pub fn default_rod_params(scope: &EndoscopeConfig, with_active: bool) -> RodPara
         damping_ratio: scope.damping_ratio,
         inertia_scale: DEFAULT_INERTIA_SCALE,
         friction: 0.0,
+        body_damping_per_s: SETTLE_DAMPING_PER_S,
+        multibody: crate::body::USE_MULTIBODY,
+        mass_scale: crate::body::SCOPE_MASS_SCALE,
     }
 }
 
@@ -146,7 +153,7 @@ pub fn check_cantilever_small() -> Check {
     let (l, ei) = (params.length_m, params.ei_nm2[0]);
     let p = 0.03 * ei / (l * l); // deflection 1 % of L
     let mut rod = cantilever(params, [0.0; 3]);
-    settle(&mut rod, 2000, 60_000, |r| r.add_tip_force(Vector3::new(0.0, -p, 0.0)));
+    settle(&mut rod, 2000, 12_000, |r| r.add_tip_force(Vector3::new(0.0, -p, 0.0)));
     let measured = -rod.tip_pose().translation.vector.y;
     Check::rel("cantilever small tip load: deflection [m] vs PL^3/3EI", measured, p * l.powi(3) / (3.0 * ei), 0.02)
 }
@@ -159,7 +166,7 @@ pub fn check_cantilever_large() -> Check {
     let p = 1.5 * ei / (l * l);
     let (expected, _) = elastica_tip(p, ei, l);
     let mut rod = cantilever(params, [0.0; 3]);
-    settle(&mut rod, 4000, 80_000, |r| r.add_tip_force(Vector3::new(0.0, -p, 0.0)));
+    settle(&mut rod, 4000, 16_000, |r| r.add_tip_force(Vector3::new(0.0, -p, 0.0)));
     let measured = -rod.tip_pose().translation.vector.y;
     Check::rel("cantilever large deflection: deflection [m] vs elastica (shooting)", measured, expected, 0.03)
 }
@@ -172,7 +179,7 @@ pub fn check_torsion() -> Check {
     let t = 0.05 * gj / l; // 0.05 rad of twist
     let mut rod = cantilever(params, [0.0; 3]);
     let n = rod.params.links;
-    settle(&mut rod, 2000, 60_000, |r| {
+    settle(&mut rod, 2000, 12_000, |r| {
         let axis = r.link_pose(n - 1).rotation * Vector3::z();
         r.add_tip_torque(axis * t)
     });
@@ -200,7 +207,7 @@ pub fn check_tendon_arc() -> Check {
             rod.set_rest(j, [kappa[0] * (hi - lo), kappa[1] * (hi - lo), 0.0]);
         }
     }
-    settle(&mut rod, 2000, 60_000, |_| {});
+    settle(&mut rod, 2000, 12_000, |_| {});
     let (eb, _) = rod.energies(true);
     let k = drive.nominal_curvature([q1, 0.0])[0];
     Check::rel(
@@ -223,7 +230,7 @@ pub fn check_gravity_sag() -> Check {
     let w = params.linear_density_kg_per_m * g;
     let (l, ei) = (params.length_m, params.ei_nm2[0]);
     let mut rod = cantilever(params, [0.0, -g, 0.0]);
-    settle(&mut rod, 2000, 60_000, |_| {});
+    settle(&mut rod, 2000, 12_000, |_| {});
     let measured = -rod.tip_pose().translation.vector.y;
     Check::rel("gravity sag of a clamped shaft: tip deflection [m] vs wL^4/8EI", measured, w * l.powi(4) / (8.0 * ei), 0.03)
 }

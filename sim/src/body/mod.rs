@@ -209,6 +209,9 @@ impl ScopeBody {
             damping_ratio: scope.damping_ratio,
             inertia_scale: DEFAULT_INERTIA_SCALE,
             friction: physics.wall_friction,
+            body_damping_per_s: SCOPE_BODY_DAMPING_PER_S,
+            multibody: USE_MULTIBODY,
+            mass_scale: SCOPE_MASS_SCALE,
         };
         let (p0, t0) = phantom.entry();
         let entry_dir = Vector3::from(t0).normalize();
@@ -379,6 +382,15 @@ impl ScopeBody {
         out
     }
 }
+
+/// Viscous damping of the scope's links against the world, in 1/s (the lubricated lumen).
+pub const SCOPE_BODY_DAMPING_PER_S: f64 = 2.0;
+
+/// Inertial mass scaling of the scope's links (see [`rod::RodParams::mass_scale`]).
+pub const SCOPE_MASS_SCALE: f64 = 1.0;
+
+/// Joint formulation of the scope (see [`rod::RodParams::multibody`]).
+pub const USE_MULTIBODY: bool = false;
 
 /// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]).
 pub const DEFAULT_INERTIA_SCALE: f64 = 1.0;

@@ -62,6 +62,18 @@ pub struct RodParams {
     pub inertia_scale: f64,
     /// Friction coefficient of the links' surface.
     pub friction: f64,
+    /// Viscous damping of every link against the world (rapier linear and angular damping),
+    /// in 1/s. Statics do not depend on it; the validation uses it to settle the floppy rod
+    /// (first cantilever mode of the 1 m scope: about 0.5 Hz) quickly.
+    pub body_damping_per_s: f64,
+    /// Joint formulation: rapier multibody (reduced coordinates, exact joints) when true,
+    /// impulse joints (maximal coordinates) otherwise.
+    pub multibody: bool,
+    /// Inertial mass scaling S >= 1: links carry S times their mass and inertia, and gravity
+    /// acts on them with scale 1/S, so weights (and every static result) are unchanged while
+    /// the impulse solver is better conditioned (the quasi-static insertion is slow enough
+    /// that the slower rigid-body dynamics do not matter).
+    pub mass_scale: f64,
 }
 
 impl RodParams {
@@ -135,6 +147,15 @@ pub fn to_vec(v: &Vector3<f64>) -> Vector {
     Vector::new(v.x as f32, v.y as f32, v.z as f32)
 }
 
+/// A joint of either formulation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JointHandle {
+    /// An impulse joint.
+    Impulse(ImpulseJointHandle),
+    /// A multibody joint.
+    Multibody(MultibodyJointHandle),
+}
+
 /// The rod in its rapier world.
 pub struct Rod {
     /// The parameters it was built from.
@@ -146,7 +167,7 @@ pub struct Rod {
     /// Link colliders, proximal first.
     pub colliders: Vec<ColliderHandle>,
     /// Joints, base joint first (joint j couples link j-1 and j; joint 0 the anchor and link 0).
-    pub joints: Vec<ImpulseJointHandle>,
+    pub joints: Vec<JointHandle>,
     /// The fixed anchor body (clamp / entry).
     pub anchor: RigidBodyHandle,
     /// World pose of the anchor frame at s = 0 (z along the rod's initial direction).
@@ -172,8 +193,9 @@ impl Rod {
         let anchor = world.bodies.insert(RigidBodyBuilder::fixed().pose(to_pose(&anchor_frame)));
         let n = params.links;
         let l = params.link_length_m();
-        let m = params.link_mass_kg();
-        let inertia = params.link_inertia();
+        let ms = params.mass_scale.max(1.0);
+        let m = params.link_mass_kg() * ms;
+        let inertia = params.link_inertia().map(|v| v * ms);
         let mut links = Vec::with_capacity(n);
         let mut colliders = Vec::with_capacity(n);
         for i in 0..n {
@@ -183,7 +205,11 @@ impl Rod {
                 m as f32,
                 Vector::new(inertia[0] as f32, inertia[1] as f32, inertia[2] as f32),
             );
-            let rb = RigidBodyBuilder::dynamic().pose(to_pose(&centre)).additional_mass_properties(mp).can_sleep(false);
+            let rb = RigidBodyBuilder::dynamic().pose(to_pose(&centre)).additional_mass_properties(mp)
+                .gravity_scale((1.0 / ms) as f32)
+                .linear_damping(params.body_damping_per_s as f32)
+                .angular_damping(params.body_damping_per_s as f32)
+                .can_sleep(false);
             let h = world.bodies.insert(rb);
             let col = ColliderBuilder::capsule_z((0.5 * l) as f32, params.radius_m as f32)
                 .density(0.0)
@@ -199,7 +225,14 @@ impl Rod {
         for j in 0..n {
             let joint = rod.joint_data(j);
             let (b1, b2) = if j == 0 { (rod.anchor, rod.links[0]) } else { (rod.links[j - 1], rod.links[j]) };
-            let h = rod.world.impulse_joints.insert(b1, b2, joint, true);
+            let h = if rod.params.multibody {
+                match rod.world.multibody_joints.insert(b1, b2, joint, true) {
+                    Some(h) => JointHandle::Multibody(h),
+                    None => JointHandle::Impulse(rod.world.impulse_joints.insert(b1, b2, joint, true)),
+                }
+            } else {
+                JointHandle::Impulse(rod.world.impulse_joints.insert(b1, b2, joint, true))
+            };
             rod.joints.push(h);
         }
         rod
@@ -208,7 +241,7 @@ impl Rod {
     fn joint_data(&self, j: usize) -> GenericJoint {
         let l = self.params.link_length_m() as f32;
         let (kb, kt) = (self.params.k_bend(j), self.params.k_twist(j));
-        let inertia = self.params.link_inertia();
+        let inertia = self.params.link_inertia().map(|v| v * self.params.mass_scale.max(1.0));
         let zeta = self.params.damping_ratio;
         let cb = 2.0 * zeta * (kb * inertia[0]).sqrt();
         let ct = 2.0 * zeta * (kt * inertia[2]).sqrt();
@@ -243,21 +276,32 @@ impl Rod {
         }
         self.rest[j] = rest;
         let (kb, kt) = (self.params.k_bend(j), self.params.k_twist(j));
-        let inertia = self.params.link_inertia();
+        let inertia = self.params.link_inertia().map(|v| v * self.params.mass_scale.max(1.0));
         let zeta = self.params.damping_ratio;
         let cb = (2.0 * zeta * (kb * inertia[0]).sqrt()) as f32;
         let ct = (2.0 * zeta * (kt * inertia[2]).sqrt()) as f32;
-        if let Some(jt) = self.world.impulse_joints.get_mut(self.joints[j], true) {
-            jt.data.set_motor(JointAxis::AngX, rest[0] as f32, 0.0, kb as f32, cb);
-            jt.data.set_motor(JointAxis::AngY, rest[1] as f32, 0.0, kb as f32, cb);
-            jt.data.set_motor(JointAxis::AngZ, rest[2] as f32, 0.0, kt as f32, ct);
+        if let Some(data) = self.joint_data_mut(j) {
+            data.set_motor(JointAxis::AngX, rest[0] as f32, 0.0, kb as f32, cb);
+            data.set_motor(JointAxis::AngY, rest[1] as f32, 0.0, kb as f32, cb);
+            data.set_motor(JointAxis::AngZ, rest[2] as f32, 0.0, kt as f32, ct);
         }
     }
 
     /// Sets the target axial speed of the wheel drive, in m/s (only with [`BaseMode::Wheels`]).
     pub fn set_drive_speed(&mut self, v_m_s: f64) {
-        if let Some(jt) = self.world.impulse_joints.get_mut(self.joints[0], true) {
-            jt.data.set_motor_velocity(JointAxis::LinZ, v_m_s as f32, 1.0e4);
+        if let Some(data) = self.joint_data_mut(0) {
+            data.set_motor_velocity(JointAxis::LinZ, v_m_s as f32, 1.0e4);
+        }
+    }
+
+    /// The joint data of joint j, for modification.
+    fn joint_data_mut(&mut self, j: usize) -> Option<&mut GenericJoint> {
+        match self.joints[j] {
+            JointHandle::Impulse(h) => self.world.impulse_joints.get_mut(h, true).map(|jt| &mut jt.data),
+            JointHandle::Multibody(h) => {
+                let (mb, id) = self.world.multibody_joints.get_mut(h)?;
+                mb.link_mut(id).map(|l| &mut l.joint.data)
+            }
         }
     }
 
@@ -313,12 +357,19 @@ impl Rod {
         self.link_poses().iter().all(|p| p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite()))
     }
 
-    /// Applies a constant world-frame force (N) at the tip of the last link, for this step.
+    /// Applies a world-frame force (N) at the tip of the last link for the next step (as a
+    /// force at the link's centre plus the moment (p - c) x f; rapier's `add_force_at_point`
+    /// is not used, see the notes of `validate_physics`).
     pub fn add_tip_force(&mut self, f: Vector3<f64>) {
+        let last = self.params.links - 1;
+        let c = self.link_pose(last).translation.vector;
         let tip = self.tip_pose().translation.vector;
-        if let Some(b) = self.world.bodies.get_mut(*self.links.last().unwrap_or(&self.anchor)) {
+        let torque = (tip - c).cross(&f);
+        if let Some(b) = self.world.bodies.get_mut(self.links[last]) {
             b.reset_forces(false);
-            b.add_force_at_point(to_vec(&f), to_vec(&tip), true);
+            b.reset_torques(false);
+            b.add_force(to_vec(&f), true);
+            b.add_torque(to_vec(&torque), true);
         }
     }
 

@@ -68,8 +68,8 @@ mod tests {
         for _ in 0..10 {
             m.step([1.0, 0.0, 0.02], 0.002);
         }
-        // After half a time constant: 1 - exp(-1) ~ 0.39 reached (backward Euler ~0.38).
-        assert!(m.velocity[0] > 0.3 && m.velocity[0] < 0.45, "{}", m.velocity[0]);
+        // After one time constant: 1 - exp(-1) = 0.632 (backward Euler: 1 - 1.1^-10 = 0.614).
+        assert!(m.velocity[0] > 0.6 && m.velocity[0] < 0.64, "{}", m.velocity[0]);
         for _ in 0..1000 {
             m.step([5.0, 0.0, 0.02], 0.002);
         }
