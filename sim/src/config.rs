@@ -127,7 +127,9 @@ pub struct EndoscopeConfig {
     pub torsional_stiffness_nm2: f64,
     /// Mass per unit length, in kg/m.
     pub linear_density_kg_per_m: f64,
-    /// Number of rigid links over the whole length.
+    /// Number of rigid links over the whole length (default 25, 40 mm links, chosen by
+    /// `validate physics`: rapier's impulse chain is softer than the rod by a bias that grows
+    /// with the link count and shrinks with the solver iterations).
     pub links: u32,
     /// Joint damping as a fraction of critical damping of one joint (dimensionless).
     pub damping_ratio: f64,
@@ -145,7 +147,7 @@ impl Default for EndoscopeConfig {
             active_bending_stiffness_nm2: 0.02,
             torsional_stiffness_nm2: 0.15,
             linear_density_kg_per_m: 0.25,
-            links: 50,
+            links: 25,
             damping_ratio: 0.7,
             initial_insertion_m: 0.15,
         }
@@ -200,13 +202,13 @@ pub struct PhysicsConfig {
     pub gravity_m_s2: [f64; 3],
     /// Coulomb friction coefficient between the endoscope and the phantom wall.
     pub wall_friction: f64,
-    /// Solver iterations per step.
+    /// Solver iterations (rapier substeps) per step (default 32, chosen by `validate physics`).
     pub solver_iterations: u32,
 }
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
-        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 4 }
+        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 32 }
     }
 }
 

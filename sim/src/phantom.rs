@@ -473,7 +473,7 @@ pub fn builtin_config(name: BuiltinPhantom) -> (GeneratorConfig, &'static str, M
                     // caecum
                     [0.17, 0.0, 0.42],
                 ],
-                folds: Some(FoldConfig { spacing_m: 0.05, height_m: 0.004, width_m: 0.012 }),
+                folds: Some(FoldConfig { spacing_m: 0.05, height_m: 0.003, width_m: 0.02 }),
                 ..base
             },
             "task3",
@@ -612,6 +612,6 @@ mod tests {
     fn folds_narrow_the_lumen() {
         let p = Phantom::builtin(BuiltinPhantom::Task3);
         let rmin = p.centreline.radius_m.iter().cloned().fold(1.0, f64::min);
-        assert!((rmin - 0.021).abs() < 2e-4, "{rmin}");
+        assert!((rmin - 0.022).abs() < 2e-4, "{rmin}");
     }
 }

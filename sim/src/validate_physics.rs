@@ -51,10 +51,11 @@ impl Check {
     }
 }
 
-/// Solver settings of the static checks: the physics step of the scenario defaults and more
-/// solver iterations, so that the quasi-static equilibrium is reached in fewer steps (the
-/// equilibrium itself does not depend on them).
-pub const STATIC_ITERATIONS: usize = 16;
+/// Solver iterations of the static checks: the scenario default (the checks validate the
+/// default chain; the impulse chain's equilibrium does depend on them).
+pub fn static_iterations() -> usize {
+    PhysicsConfig::default().solver_iterations as usize
+}
 
 /// Viscous damping used to settle the static checks, in 1/s (about critical for the first
 /// cantilever mode; statics do not depend on it).
@@ -86,13 +87,14 @@ pub fn default_rod_params(scope: &EndoscopeConfig, with_active: bool) -> RodPara
         body_damping_per_s: SETTLE_DAMPING_PER_S,
         multibody: crate::body::USE_MULTIBODY,
         mass_scale: crate::body::SCOPE_MASS_SCALE,
+        stretch_stiffness_n: crate::body::SCOPE_STRETCH_STIFFNESS_N,
     }
 }
 
 /// A horizontal cantilever along +x, clamped at the origin, y up.
 fn cantilever(params: RodParams, gravity: [f64; 3]) -> Rod {
     let frame = frame_along(Vector3::zeros(), Vector3::x(), -Vector3::y());
-    Rod::new(params, frame, BaseMode::Clamped, gravity, PhysicsConfig::default().dt_s, STATIC_ITERATIONS)
+    Rod::new(params, frame, BaseMode::Clamped, gravity, PhysicsConfig::default().dt_s, static_iterations())
 }
 
 /// Steps `rod` (calling `load` before each step) until the tip moves less than 1e-8 m over
@@ -180,10 +182,10 @@ pub fn check_torsion() -> Check {
     let mut rod = cantilever(params, [0.0; 3]);
     let n = rod.params.links;
     settle(&mut rod, 2000, 12_000, |r| {
-        let axis = r.link_pose(n - 1).rotation * Vector3::z();
+        let axis = r.link_pose(n).rotation * Vector3::z();
         r.add_tip_torque(axis * t)
     });
-    let rel = rod.anchor_frame.rotation.inverse() * rod.link_pose(n - 1).rotation;
+    let rel = rod.anchor_frame.rotation.inverse() * rod.link_pose(n).rotation;
     let measured = rel.scaled_axis().z;
     Check::rel("end torque: twist [rad] vs TL/GJ", measured, t * l / gj, 0.02)
 }
@@ -199,10 +201,9 @@ pub fn check_tendon_arc() -> Check {
     let mut drive = crate::body::tendon::TendonDrive::new(&tendon, scope.active_length_m);
     let q1 = 0.3; // rad
     let kappa = drive.update([q1, 0.0]);
-    for j in 1..n {
-        let s = j as f64 * l;
-        let lo = (s - 0.5 * l).max(scope.passive_length_m);
-        let hi = (s + 0.5 * l).min(rod.params.length_m);
+    for j in 1..=n {
+        let lo = ((j - 1) as f64 * l).max(scope.passive_length_m);
+        let hi = (j as f64 * l).min(rod.params.length_m);
         if hi > lo + 1e-12 {
             rod.set_rest(j, [kappa[0] * (hi - lo), kappa[1] * (hi - lo), 0.0]);
         }
@@ -218,14 +219,15 @@ pub fn check_tendon_arc() -> Check {
     )
 }
 
-/// Gravity sag of a clamped 0.3 m shaft: tip deflection vs w L^4 / (8 EI) (3 %).
+/// Gravity sag of a clamped shaft of about 0.3 m: tip deflection vs w L^4 / (8 EI) (3 %).
 pub fn check_gravity_sag() -> Check {
     let scope = EndoscopeConfig::default();
     let mut params = default_rod_params(&scope, false);
     let l_link = params.link_length_m();
-    params.links = 15;
-    params.length_m = l_link * 15.0;
-    params.ei_nm2.truncate(15);
+    let cells = ((0.3 / l_link).round() as usize).max(4);
+    params.links = cells;
+    params.length_m = l_link * cells as f64;
+    params.ei_nm2.truncate(cells);
     let g = 9.81;
     let w = params.linear_density_kg_per_m * g;
     let (l, ei) = (params.length_m, params.ei_nm2[0]);

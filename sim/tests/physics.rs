@@ -65,8 +65,8 @@ fn same_seed_gives_byte_identical_link_trajectories() {
 fn insertion_moves_the_tip_and_truth_is_filled() {
     let (mut b, phantom) = body(1);
     let t0 = b.truth();
-    assert_eq!(t0.links.len(), 50);
-    assert_eq!(t0.strain.len(), 49);
+    assert_eq!(t0.links.len(), 26);
+    assert_eq!(t0.strain.len(), 25);
     assert!((t0.insertion_m - 0.15).abs() < 1e-4, "{}", t0.insertion_m);
     assert!((t0.progress_m - 0.15).abs() < 2e-3, "{}", t0.progress_m);
     for _ in 0..500 {
@@ -238,4 +238,14 @@ fn task3_insertion_check_passes() {
     for c in vp::check_insertion() {
         assert!(c.pass, "{c:?}");
     }
+}
+
+/// Prints the full validation and a 10 s benchmark as JSON (run with `-- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn physics_report() {
+    let checks = vp::run();
+    println!("CHECKS {}", serde_json::to_string_pretty(&checks).unwrap());
+    let bench = vp::bench_physics(10.0);
+    println!("BENCH {}", serde_json::to_string_pretty(&bench).unwrap());
 }

@@ -5,7 +5,7 @@
 //! Geometry: the rod's proximal end (s = 0) is held on the phantom's entry axis (the
 //! centreline's first point and tangent) by the insertion drive; at t = 0 the distal
 //! `initial_insertion_m` of the rod is inside the phantom and the rest lies straight behind
-//! the entry in a guide tube (a frictionless tube 0.5 mm wider than the scope). Link frames:
+//! the entry in a guide tube (a frictionless tube 2 mm wider in radius than the scope). Link frames:
 //! z along the rod towards the tip, x = d1, y = d2 with d2 along gravity at the start (so the
 //! camera's image "down" is the world's down when the tip is straight). Walls are fixed rapier
 //! trimesh colliders (one-sided, facing into the lumen) with the configured wall friction.
@@ -64,7 +64,7 @@ impl DeviceError for TwinMotorError {
 }
 
 /// Clearance of the guide tube behind the entry, in metres.
-pub const GUIDE_CLEARANCE_M: f64 = 0.0005;
+pub const GUIDE_CLEARANCE_M: f64 = 0.002;
 
 /// The simulated endoscope inside its phantom.
 pub struct ScopeBody {
@@ -80,6 +80,7 @@ pub struct ScopeBody {
     entry_dir: Vector3<f64>,
     initial_insertion_m: f64,
     wall_colliders: Vec<ColliderHandle>,
+    phantom_wall: ColliderHandle,
     collider_link: HashMap<ColliderHandle, usize>,
     pending_cmd: [f64; 3],
     halted: bool,
@@ -212,6 +213,7 @@ impl ScopeBody {
             body_damping_per_s: SCOPE_BODY_DAMPING_PER_S,
             multibody: USE_MULTIBODY,
             mass_scale: SCOPE_MASS_SCALE,
+            stretch_stiffness_n: SCOPE_STRETCH_STIFFNESS_N,
         };
         let (p0, t0) = phantom.entry();
         let entry_dir = Vector3::from(t0).normalize();
@@ -230,15 +232,14 @@ impl ScopeBody {
         let wall = add_wall(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
         let guide_frame = frame_along(Vector3::from(p0), entry_dir, down);
         let guide_len = behind + 0.1;
-        let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 16, ((guide_len / 0.05).ceil() as usize).max(1));
+        let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 24, ((guide_len / 0.05).ceil() as usize).max(1));
         let guide_h = add_wall(&mut rod.world, &guide, 0.0, "guide tube")?;
         // Active joints: the share of each joint's Voronoi cell inside the active section.
         let s_active = scope.passive_length_m;
         let mut active_joints = Vec::new();
-        for j in 1..n {
-            let s = j as f64 * l;
-            let lo = (s - 0.5 * l).max(s_active);
-            let hi = (s + 0.5 * l).min(length);
+        for j in 1..=n {
+            let lo = ((j - 1) as f64 * l).max(s_active);
+            let hi = (j as f64 * l).min(length);
             if hi > lo + 1e-12 {
                 active_joints.push((j, hi - lo));
             }
@@ -256,6 +257,7 @@ impl ScopeBody {
             entry_dir,
             initial_insertion_m: scope.initial_insertion_m,
             wall_colliders: vec![wall, guide_h],
+            phantom_wall: wall,
             collider_link,
             pending_cmd: [0.0; 3],
             halted: false,
@@ -312,20 +314,19 @@ impl ScopeBody {
         let links = self.rod.link_poses();
         let tip = self.rod.tip_pose();
         let base = self.rod.base_pose();
-        let mut strain = Vec::with_capacity(n - 1);
-        let mut joint_points = Vec::with_capacity(n - 1);
-        for j in 1..n {
+        let mut strain = Vec::with_capacity(n);
+        let mut joint_points = Vec::with_capacity(n);
+        for j in 1..=n {
             let w = self.rod.joint_rotation(j);
-            let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * l);
-            let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * l);
-            let centre_dist = (links[j].translation.vector - links[j - 1].translation.vector).norm();
-            strain.push(RodStrain { s_m: j as f64 * l, kappa: [w.x / l, w.y / l], tau: w.z / l, axial: centre_dist / l - 1.0 });
+            let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * p.body_length_m(j - 1));
+            let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * p.body_length_m(j));
+            strain.push(RodStrain { s_m: p.joint_s_m(j), kappa: [w.x / l, w.y / l], tau: w.z / l, axial: (b - a).norm() / l });
             let m = nalgebra::center(&a, &b);
             joint_points.push([m.x, m.y, m.z]);
         }
         let (eb, et) = self.rod.energies(false);
         let contacts = self.contacts();
-        let max_pen = contacts.iter().map(|c| c.penetration_m).fold(0.0, f64::max);
+        let max_pen = self.max_wall_penetration_m();
         let tip_p = tip.translation.vector;
         let (progress, _) = self.centreline.project([tip_p.x, tip_p.y, tip_p.z]);
         ScopeTruth {
@@ -345,9 +346,45 @@ impl ScopeBody {
         }
     }
 
+    /// Largest penetration of the scope into the phantom's wall, in metres: from the
+    /// contacts with the phantom collider (the guide tube behind the entry is a modelling
+    /// aid and not counted) and, independently, from the geometry: the distance of each link
+    /// centre and end to the centreline plus the scope radius, minus the local lumen radius
+    /// (exact for generated phantoms up to the mesh's chord error).
+    pub fn max_wall_penetration_m(&self) -> f64 {
+        let mut pen: f64 = 0.0;
+        for c in self.contacts_with(Some(self.phantom_wall)) {
+            pen = pen.max(c.penetration_m);
+        }
+        let r = self.rod.params.radius_m;
+        for i in 0..self.rod.params.bodies() {
+            let pose = self.rod.link_pose(i);
+            let l = self.rod.params.body_length_m(i);
+            for z in [-0.5 * l, 0.0, 0.5 * l] {
+                let p = pose * nalgebra::Point3::new(0.0, 0.0, z);
+                let along = (p.coords - self.rod.anchor_frame.translation.vector).dot(&self.entry_dir);
+                let behind_entry = along < self.rod.params.length_m - self.initial_insertion_m;
+                if behind_entry {
+                    continue;
+                }
+                let (s, d) = self.centreline.project([p.x, p.y, p.z]);
+                if s <= 0.0 || s >= self.centreline.length_m() {
+                    continue;
+                }
+                pen = pen.max(d + r - self.centreline.radius_at(s));
+            }
+        }
+        pen.max(0.0)
+    }
+
     /// Current wall contacts (points within the contact prediction distance that carry a
     /// force or overlap), with their normal forces (solver impulse / dt).
     pub fn contacts(&self) -> Vec<Contact> {
+        self.contacts_with(None)
+    }
+
+    /// Contacts with one wall collider (or all walls).
+    fn contacts_with(&self, only: Option<ColliderHandle>) -> Vec<Contact> {
         let mut out = Vec::new();
         let w = &self.rod.world;
         for pair in w.narrow_phase.contact_pairs() {
@@ -357,6 +394,10 @@ impl ScopeBody {
                 (None, Some(i)) if self.wall_colliders.contains(&c1) => (*i, false),
                 _ => continue,
             };
+            let wall = if link_is_1 { c2 } else { c1 };
+            if only.is_some_and(|w| w != wall) {
+                continue;
+            }
             let PairContacts::Rigid(rc) = &pair.contacts else { continue };
             let Some(col) = w.colliders.get(if link_is_1 { c1 } else { c2 }) else { continue };
             let pose = col.position();
@@ -388,6 +429,10 @@ pub const SCOPE_BODY_DAMPING_PER_S: f64 = 2.0;
 
 /// Inertial mass scaling of the scope's links (see [`rod::RodParams::mass_scale`]).
 pub const SCOPE_MASS_SCALE: f64 = 1.0;
+
+/// Stretch / shear stiffness EA = GA of the scope, in N (see
+/// [`rod::RodParams::stretch_stiffness_n`]).
+pub const SCOPE_STRETCH_STIFFNESS_N: f64 = 0.0;
 
 /// Joint formulation of the scope (see [`rod::RodParams::multibody`]).
 pub const USE_MULTIBODY: bool = false;

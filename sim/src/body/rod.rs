@@ -1,14 +1,15 @@
 //! The discrete Cosserat rod: a chain of rigid capsule links in rapier joined by impulse
 //! joints whose angular motors are the rod's bending and torsion springs.
 //!
-//! Discretisation (N links of length l over the rod length L):
-//! * Joint j (1..N-1) sits at s_j = j l between links j-1 and j. Its Voronoi length is l, so
-//!   its bending stiffness is k_b = EI / l and its torsional stiffness k_t = GJ / l; where EI
-//!   changes across the joint (shaft to active section) the two half-links act in series:
-//!   k = 1 / ((l/2)/EI_1 + (l/2)/EI_2).
-//! * The base joint at s = 0 (between the clamp or the wheel carriage and link 0) has Voronoi
-//!   length l/2, so k = 2 EI / l. With this the chain's tip deflection under a tip load is the
-//!   trapezoidal quadrature of the beam's compliance (relative error 1 / (2 N^2)).
+//! Discretisation (a staggered grid): the rod length L is cut into N Voronoi cells of length
+//! l = L / N; elastic joint j (1..=N) sits at the centre s_j = (j - 1/2) l of cell j-1 and
+//! carries that cell's stiffness, k_b = EI / l and k_t = GJ / l. The N + 1 rigid bodies lie
+//! between the joints: body 0 covers [0, l/2], bodies 1..N-1 are full links of length l and
+//! body N covers [L - l/2, L]. So the cells tile the rod exactly: torsion under an end torque
+//! is exact, a tendon-imposed arc over the active section stores exactly 1/2 EI kappa^2 L_a,
+//! and a tip-loaded cantilever's deflection is the midpoint quadrature of the beam's
+//! compliance (relative error 1 / (4 N^2)). Joint 0 (s = 0) holds body 0 rigidly in
+//! orientation to the clamp or the insertion drive.
 //! * The joint springs are rapier "force-based" motors (an implicit spring-damper solved with
 //!   the constraints), so the stiff rod is stable at the physics step; damping is a fraction
 //!   of one joint's critical damping, c = 2 zeta sqrt(k I).
@@ -25,6 +26,9 @@ use rapier3d::prelude::*;
 pub const ROD_GROUP: Group = Group::GROUP_1;
 /// Interaction group of walls (phantom, guide tube).
 pub const WALL_GROUP: Group = Group::GROUP_2;
+
+/// Natural frequency of the (soft-constraint) wall contacts, in Hz.
+pub const CONTACT_HZ: f32 = 1000.0;
 
 /// How the proximal end (s = 0) is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,11 +48,11 @@ pub enum BaseMode {
 pub struct RodParams {
     /// Total length L, in metres.
     pub length_m: f64,
-    /// Number of links N.
+    /// Number of Voronoi cells (elastic joints) N; the chain has N + 1 bodies.
     pub links: usize,
     /// Outer radius, in metres.
     pub radius_m: f64,
-    /// Bending stiffness EI of each link, in N m^2 (length N).
+    /// Bending stiffness EI of each Voronoi cell, in N m^2 (length N).
     pub ei_nm2: Vec<f64>,
     /// Torsional stiffness GJ, in N m^2.
     pub gj_nm2: f64,
@@ -74,51 +78,74 @@ pub struct RodParams {
     /// the impulse solver is better conditioned (the quasi-static insertion is slow enough
     /// that the slower rigid-body dynamics do not matter).
     pub mass_scale: f64,
+    /// Stretch and shear stiffness EA = GA of the rod, in N (0: rigid joints, locked by
+    /// rapier's joint constraints). When positive, inter-link joints are not locked but held
+    /// by stiff linear springs k = EA / l (Cosserat stretch and shear), which rapier solves
+    /// without the bias its locked impulse joints show in long chains.
+    pub stretch_stiffness_n: f64,
 }
 
 impl RodParams {
-    /// Link length l, in metres.
+    /// Cell (joint spacing) length l, in metres.
     pub fn link_length_m(&self) -> f64 {
         self.length_m / self.links as f64
     }
-    /// Mass of one link, in kg.
-    pub fn link_mass_kg(&self) -> f64 {
-        self.linear_density_kg_per_m * self.link_length_m()
+    /// Number of rigid bodies (N + 1).
+    pub fn bodies(&self) -> usize {
+        self.links + 1
     }
-    /// Principal inertia of a link (x, y transverse; z axial), in kg m^2.
-    pub fn link_inertia(&self) -> [f64; 3] {
-        let m = self.link_mass_kg();
-        let l = self.link_length_m();
-        let r = self.radius_m;
-        let it = m * (l * l / 12.0 + r * r / 4.0) * self.inertia_scale;
-        let ia = 0.5 * m * r * r * self.inertia_scale;
-        [it, it, ia]
-    }
-    /// Bending stiffness of joint j (0 = base joint), N m / rad.
-    pub fn k_bend(&self, j: usize) -> f64 {
-        let l = self.link_length_m();
-        if j == 0 {
-            2.0 * self.ei_nm2[0] / l
-        } else {
-            1.0 / (0.5 * l / self.ei_nm2[j - 1] + 0.5 * l / self.ei_nm2[j])
-        }
-    }
-    /// Torsional stiffness of joint j (0 = base joint), N m / rad.
-    pub fn k_twist(&self, j: usize) -> f64 {
-        let l = self.link_length_m();
-        if j == 0 {
-            2.0 * self.gj_nm2 / l
-        } else {
-            self.gj_nm2 / l
-        }
-    }
-    /// Voronoi length of joint j (l/2 at the base, l elsewhere), in metres.
-    pub fn voronoi_m(&self, j: usize) -> f64 {
-        if j == 0 {
+    /// Length of body i, in metres (l/2 at both ends, l elsewhere).
+    pub fn body_length_m(&self, i: usize) -> f64 {
+        if i == 0 || i == self.links {
             0.5 * self.link_length_m()
         } else {
             self.link_length_m()
         }
+    }
+    /// Arc length of the proximal end of body i, in metres.
+    pub fn body_start_m(&self, i: usize) -> f64 {
+        if i == 0 {
+            0.0
+        } else {
+            (i as f64 - 0.5) * self.link_length_m()
+        }
+    }
+    /// Arc length of elastic joint j (1..=N), in metres.
+    pub fn joint_s_m(&self, j: usize) -> f64 {
+        (j as f64 - 0.5) * self.link_length_m()
+    }
+    /// Mass of body i, in kg.
+    pub fn body_mass_kg(&self, i: usize) -> f64 {
+        self.linear_density_kg_per_m * self.body_length_m(i)
+    }
+    /// Principal inertia of body i (x, y transverse; z axial), in kg m^2, times the
+    /// inertia and mass scales.
+    pub fn body_inertia(&self, i: usize) -> [f64; 3] {
+        let m = self.body_mass_kg(i);
+        let l = self.body_length_m(i);
+        let r = self.radius_m;
+        let k = self.inertia_scale * self.mass_scale.max(1.0);
+        [m * (l * l / 12.0 + r * r / 4.0) * k, m * (l * l / 12.0 + r * r / 4.0) * k, 0.5 * m * r * r * k]
+    }
+    /// Bending stiffness of elastic joint j (1..=N), N m / rad (0 for the rigid base joint).
+    pub fn k_bend(&self, j: usize) -> f64 {
+        if j == 0 {
+            0.0
+        } else {
+            self.ei_nm2[j - 1] / self.link_length_m()
+        }
+    }
+    /// Torsional stiffness of elastic joint j (1..=N), N m / rad (0 for the base joint).
+    pub fn k_twist(&self, j: usize) -> f64 {
+        if j == 0 {
+            0.0
+        } else {
+            self.gj_nm2 / self.link_length_m()
+        }
+    }
+    /// Voronoi length of joint j (l), in metres.
+    pub fn voronoi_m(&self, _j: usize) -> f64 {
+        self.link_length_m()
     }
 }
 
@@ -190,28 +217,34 @@ impl Rod {
         ip.length_unit = 0.1;
         ip.normalized_prediction_distance = 0.01; // 1 mm
         ip.contact_clustering = false;
+        // Stiff wall contacts: rapier's defaults (30 Hz / 60 Hz, mass-scaled) let a 10 g link
+        // pushed with a few newtons sink by centimetres; 1 kHz keeps it below 0.1 mm.
+        ip.contact_softness = SpringCoefficients::new(CONTACT_HZ, 5.0);
+        ip.static_contact_softness = SpringCoefficients::new(2.0 * CONTACT_HZ, 5.0);
         let anchor = world.bodies.insert(RigidBodyBuilder::fixed().pose(to_pose(&anchor_frame)));
-        let n = params.links;
-        let l = params.link_length_m();
+        let nb = params.bodies();
         let ms = params.mass_scale.max(1.0);
-        let m = params.link_mass_kg() * ms;
-        let inertia = params.link_inertia().map(|v| v * ms);
-        let mut links = Vec::with_capacity(n);
-        let mut colliders = Vec::with_capacity(n);
-        for i in 0..n {
-            let centre = anchor_frame * Translation3::new(0.0, 0.0, (i as f64 + 0.5) * l);
+        let mut links = Vec::with_capacity(nb);
+        let mut colliders = Vec::with_capacity(nb);
+        for i in 0..nb {
+            let len = params.body_length_m(i);
+            let centre = anchor_frame * Translation3::new(0.0, 0.0, params.body_start_m(i) + 0.5 * len);
+            let m = params.body_mass_kg(i) * ms;
+            let inertia = params.body_inertia(i);
             let mp = MassProperties::new(
                 Vector::ZERO,
                 m as f32,
                 Vector::new(inertia[0] as f32, inertia[1] as f32, inertia[2] as f32),
             );
-            let rb = RigidBodyBuilder::dynamic().pose(to_pose(&centre)).additional_mass_properties(mp)
+            let rb = RigidBodyBuilder::dynamic()
+                .pose(to_pose(&centre))
+                .additional_mass_properties(mp)
                 .gravity_scale((1.0 / ms) as f32)
                 .linear_damping(params.body_damping_per_s as f32)
                 .angular_damping(params.body_damping_per_s as f32)
                 .can_sleep(false);
             let h = world.bodies.insert(rb);
-            let col = ColliderBuilder::capsule_z((0.5 * l) as f32, params.radius_m as f32)
+            let col = ColliderBuilder::capsule_z((0.5 * len) as f32, params.radius_m as f32)
                 .density(0.0)
                 .friction(params.friction as f32)
                 .friction_combine_rule(CoefficientCombineRule::Min)
@@ -220,9 +253,9 @@ impl Rod {
             links.push(h);
             colliders.push(ch);
         }
-        let rest = vec![[0.0; 3]; n];
+        let rest = vec![[0.0; 3]; nb];
         let mut rod = Rod { params, world, links, colliders, joints: Vec::new(), anchor, anchor_frame, rest, base };
-        for j in 0..n {
+        for j in 0..nb {
             let joint = rod.joint_data(j);
             let (b1, b2) = if j == 0 { (rod.anchor, rod.links[0]) } else { (rod.links[j - 1], rod.links[j]) };
             let h = if rod.params.multibody {
@@ -239,26 +272,39 @@ impl Rod {
     }
 
     fn joint_data(&self, j: usize) -> GenericJoint {
-        let l = self.params.link_length_m() as f32;
-        let (kb, kt) = (self.params.k_bend(j), self.params.k_twist(j));
-        let inertia = self.params.link_inertia().map(|v| v * self.params.mass_scale.max(1.0));
-        let zeta = self.params.damping_ratio;
+        let p = &self.params;
+        let (kb, kt) = (p.k_bend(j), p.k_twist(j));
+        let inertia = p.body_inertia(j);
+        let zeta = p.damping_ratio;
         let cb = 2.0 * zeta * (kb * inertia[0]).sqrt();
         let ct = 2.0 * zeta * (kt * inertia[2]).sqrt();
         let (locked, frame1) = match (j, self.base) {
-            (0, BaseMode::Clamped) => (JointAxesMask::LIN_AXES, Pose::IDENTITY),
-            (0, BaseMode::Wheels { .. }) => (JointAxesMask::LIN_X | JointAxesMask::LIN_Y, Pose::IDENTITY),
-            _ => (JointAxesMask::LIN_AXES, Pose::from_translation(Vector::new(0.0, 0.0, 0.5 * l))),
+            (0, BaseMode::Clamped) => (JointAxesMask::LIN_AXES | JointAxesMask::ANG_AXES, Pose::IDENTITY),
+            (0, BaseMode::Wheels { .. }) => (JointAxesMask::LIN_X | JointAxesMask::LIN_Y | JointAxesMask::ANG_AXES, Pose::IDENTITY),
+            _ if p.stretch_stiffness_n > 0.0 => {
+                (JointAxesMask::empty(), Pose::from_translation(Vector::new(0.0, 0.0, (0.5 * p.body_length_m(j - 1)) as f32)))
+            }
+            _ => (JointAxesMask::LIN_AXES, Pose::from_translation(Vector::new(0.0, 0.0, (0.5 * p.body_length_m(j - 1)) as f32))),
         };
-        let frame2 = Pose::from_translation(Vector::new(0.0, 0.0, -0.5 * l));
+        let frame2 = Pose::from_translation(Vector::new(0.0, 0.0, (-0.5 * p.body_length_m(j)) as f32));
         let mut b = GenericJointBuilder::new(locked).local_frame1(frame1).local_frame2(frame2).contacts_enabled(false);
         let r = self.rest[j];
-        for (axis, k, c, target) in [
-            (JointAxis::AngX, kb, cb, r[0]),
-            (JointAxis::AngY, kb, cb, r[1]),
-            (JointAxis::AngZ, kt, ct, r[2]),
-        ] {
-            b = b.motor_model(axis, MotorModel::ForceBased).set_motor(axis, target as f32, 0.0, k as f32, c as f32);
+        if j > 0 {
+            for (axis, k, c, target) in [
+                (JointAxis::AngX, kb, cb, r[0]),
+                (JointAxis::AngY, kb, cb, r[1]),
+                (JointAxis::AngZ, kt, ct, r[2]),
+            ] {
+                b = b.motor_model(axis, MotorModel::ForceBased).set_motor(axis, target as f32, 0.0, k as f32, c as f32);
+            }
+        }
+        if j > 0 && self.params.stretch_stiffness_n > 0.0 {
+            let k = self.params.stretch_stiffness_n / self.params.link_length_m();
+            let m = self.params.body_mass_kg(j) * self.params.mass_scale.max(1.0);
+            let c = 2.0 * zeta * (k * 0.5 * m).sqrt();
+            for axis in [JointAxis::LinX, JointAxis::LinY, JointAxis::LinZ] {
+                b = b.motor_model(axis, MotorModel::ForceBased).set_motor(axis, 0.0, 0.0, k as f32, c as f32);
+            }
         }
         if let (0, BaseMode::Wheels { max_force_n }) = (j, self.base) {
             b = b
@@ -271,12 +317,12 @@ impl Rod {
 
     /// Sets the rest angles of joint j ([about d1, about d2, twist], rad).
     pub fn set_rest(&mut self, j: usize, rest: [f64; 3]) {
-        if self.rest[j] == rest {
+        if j == 0 || j >= self.rest.len() || self.rest[j] == rest {
             return;
         }
         self.rest[j] = rest;
         let (kb, kt) = (self.params.k_bend(j), self.params.k_twist(j));
-        let inertia = self.params.link_inertia().map(|v| v * self.params.mass_scale.max(1.0));
+        let inertia = self.params.body_inertia(j);
         let zeta = self.params.damping_ratio;
         let cb = (2.0 * zeta * (kb * inertia[0]).sqrt()) as f32;
         let ct = (2.0 * zeta * (kt * inertia[2]).sqrt()) as f32;
@@ -305,28 +351,29 @@ impl Rod {
         }
     }
 
-    /// Pose of link i (world from link; z along the rod).
+    /// Pose of body i (world from body; z along the rod), 0..=N.
     pub fn link_pose(&self, i: usize) -> Isometry3<f64> {
         self.world.bodies.get(self.links[i]).map(|b| from_pose(b.position())).unwrap_or_else(Isometry3::identity)
     }
 
     /// All link poses, proximal first.
     pub fn link_poses(&self) -> Vec<Isometry3<f64>> {
-        (0..self.params.links).map(|i| self.link_pose(i)).collect()
+        (0..self.params.bodies()).map(|i| self.link_pose(i)).collect()
     }
 
     /// Pose of the rod's proximal end (s = 0): link 0 moved back by l/2.
     pub fn base_pose(&self) -> Isometry3<f64> {
-        self.link_pose(0) * Translation3::new(0.0, 0.0, -0.5 * self.params.link_length_m())
+        self.link_pose(0) * Translation3::new(0.0, 0.0, -0.5 * self.params.body_length_m(0))
     }
 
     /// Pose of the distal tip (s = L): the last link moved forward by l/2.
     pub fn tip_pose(&self) -> Isometry3<f64> {
-        self.link_pose(self.params.links - 1) * Translation3::new(0.0, 0.0, 0.5 * self.params.link_length_m())
+        let n = self.params.links;
+        self.link_pose(n) * Translation3::new(0.0, 0.0, 0.5 * self.params.body_length_m(n))
     }
 
-    /// Relative rotation vector of joint j ([about d1, about d2, about d3] of the proximal
-    /// frame), in rad. Joint 0 is measured against the anchor frame.
+    /// Relative rotation vector of joint j (body j against body j-1, [about d1, about d2,
+    /// about d3] of the proximal frame), in rad. Joint 0 is measured against the anchor.
     pub fn joint_rotation(&self, j: usize) -> Vector3<f64> {
         let r1 = if j == 0 { self.anchor_frame.rotation } else { self.link_pose(j - 1).rotation };
         let r2 = self.link_pose(j).rotation;
@@ -339,7 +386,8 @@ impl Rod {
     pub fn energies(&self, include_base: bool) -> (f64, f64) {
         let mut eb = 0.0;
         let mut et = 0.0;
-        for j in (if include_base { 0 } else { 1 })..self.params.links {
+        let _ = include_base; // the base joint is rigid
+        for j in 1..self.params.bodies() {
             let w = self.joint_rotation(j);
             eb += 0.5 * self.params.k_bend(j) * (w.x * w.x + w.y * w.y);
             et += 0.5 * self.params.k_twist(j) * w.z * w.z;
@@ -361,7 +409,7 @@ impl Rod {
     /// force at the link's centre plus the moment (p - c) x f; rapier's `add_force_at_point`
     /// is not used, see the notes of `validate_physics`).
     pub fn add_tip_force(&mut self, f: Vector3<f64>) {
-        let last = self.params.links - 1;
+        let last = self.params.links;
         let c = self.link_pose(last).translation.vector;
         let tip = self.tip_pose().translation.vector;
         let torque = (tip - c).cross(&f);
