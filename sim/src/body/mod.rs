@@ -8,7 +8,8 @@
 //! the entry in a guide tube (a frictionless tube 2 mm wider in radius than the scope). Link frames:
 //! z along the rod towards the tip, x = d1, y = d2 with d2 along gravity at the start (so the
 //! camera's image "down" is the world's down when the tip is straight). Walls are fixed rapier
-//! trimesh colliders (one-sided, facing into the lumen) with the configured wall friction.
+//! trimesh colliders (two-sided: a one-sided mesh let capsules tunnel into the folds) with
+//! the configured wall friction.
 
 pub mod rod;
 pub mod tendon;
@@ -128,10 +129,13 @@ fn tube_mesh(frame: &Isometry3<f64>, z0: f64, z1: f64, radius: f64, nv: usize, r
     m
 }
 
-/// Adds a fixed one-sided trimesh wall.
+/// Pre-processing flags of the wall trimeshes.
+pub const WALL_MESH_FLAGS: TriMeshFlags = TriMeshFlags::MERGE_DUPLICATE_VERTICES;
+
+/// Adds a fixed trimesh wall.
 pub fn add_wall(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<ColliderHandle, BodyError> {
     let verts: Vec<Vector> = mesh.vertices.iter().map(|v| Vector::new(v[0] as f32, v[1] as f32, v[2] as f32)).collect();
-    let col = ColliderBuilder::trimesh_with_flags(verts, mesh.triangles.clone(), TriMeshFlags::FIX_INTERNAL_EDGES)
+    let col = ColliderBuilder::trimesh_with_flags(verts, mesh.triangles.clone(), WALL_MESH_FLAGS)
         .map_err(|e| BodyError::Phantom { name: name.into(), message: format!("trimesh collider: {e:?}") })?
         .friction(friction as f32)
         .friction_combine_rule(CoefficientCombineRule::Min)
