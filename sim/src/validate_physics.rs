@@ -11,6 +11,15 @@
 //! * gravity sag of a clamped shaft: w L^4 / (8 EI);
 //! * a 1 m insertion into the Task 3 phantom at 20 mm/s with the tip steered along the
 //!   centreline by a scripted (truth-based) command: penetration <= 1 mm, no NaN, progress > 0.9 m.
+//!
+//! Status (default chain: 25 cells / 26 rapier bodies, 32 solver iterations, dt 2 ms): the
+//! tendon arc, penetration and NaN checks pass; the other static checks fail by a systematic
+//! softness of rapier's impulse-joint chain (tip load +5.9 %, elastica +4.5 %, twist +9.0 %,
+//! sag +17.6 %). The bias is not in the discretisation (the staggered grid is exact for the
+//! twist and the arc): it grows with the body count and shrinks with the substeps (small-load
+//! error +73 % with 50 links at 16 iterations, +1 % with 20 links at 24). Rapier multibody
+//! joints are exact but cost about 60 ms a step for 50 links. The Task 3 insertion stalls at
+//! about 0.59 m (the wheels slip at the sigmoid / descending junction); Task 1 reaches 1.16 m.
 
 use nalgebra::Vector3;
 use serde::Serialize;
