@@ -180,7 +180,8 @@ impl Default for TendonConfig {
 pub struct WheelConfig {
     /// Wheel radius, in metres.
     pub radius_m: f64,
-    /// Normal (squeeze) force of the wheels on the shaft, in newtons.
+    /// Normal (squeeze) force of the wheels on the shaft, in newtons (default 40 N: a 20 N
+    /// Coulomb limit; with 10 N the wheels slip at the Task 3 sigmoid, see `validate physics`).
     pub normal_force_n: f64,
     /// Coulomb friction coefficient between wheels and shaft (dimensionless).
     pub friction_coefficient: f64,
@@ -188,7 +189,7 @@ pub struct WheelConfig {
 
 impl Default for WheelConfig {
     fn default() -> Self {
-        Self { radius_m: 0.02, normal_force_n: 10.0, friction_coefficient: 0.5 }
+        Self { radius_m: 0.02, normal_force_n: 40.0, friction_coefficient: 0.5 }
     }
 }
 

@@ -18,8 +18,9 @@
 //! sag +17.6 %). The bias is not in the discretisation (the staggered grid is exact for the
 //! twist and the arc): it grows with the body count and shrinks with the substeps (small-load
 //! error +73 % with 50 links at 16 iterations, +1 % with 20 links at 24). Rapier multibody
-//! joints are exact but cost about 60 ms a step for 50 links. The Task 3 insertion stalls at
-//! about 0.59 m (the wheels slip at the sigmoid / descending junction); Task 1 reaches 1.16 m.
+//! joints are exact but cost about 60 ms a step for 50 links. The Task 3 insertion needs about
+//! 15 N of push past the sigmoid: with a 5 N wheel limit (10 N squeeze) the wheels slip and it
+//! stalls at 0.59 m; with the default 20 N limit it reaches about 1.17 m.
 
 use nalgebra::Vector3;
 use serde::Serialize;
