@@ -140,7 +140,7 @@ fn bent_closed_tube_with(
             outer = inner;
         }
     }
-    Phantom { name: name.into(), mesh: TriMesh { vertices, triangles }, centreline: cl, material }
+    Phantom { name: name.into(), mesh: TriMesh { vertices, triangles }, centreline: cl, material, repairs: Vec::new() }
 }
 
 #[cfg(test)]
