@@ -34,4 +34,9 @@ with zipfile.ZipFile(whl) as z:
 PY
   [ -f "$ORT_LIB" ] || { echo "setup: $ORT_LIB missing after extracting $whl" >&2; exit 1; }
 fi
+# Mesa's GL (llvmpipe) wants a private runtime folder on headless machines.
+XDG="${XDG_RUNTIME_DIR:-$CACHE/xdg-runtime}"
+if [ ! -d "$XDG" ] || [ ! -w "$XDG" ]; then XDG="$CACHE/xdg-runtime"; fi
+mkdir -p "$XDG" && chmod 700 "$XDG"
 echo "export ORT_DYLIB_PATH=$ORT_LIB"
+echo "export XDG_RUNTIME_DIR=$XDG"
