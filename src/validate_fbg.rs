@@ -9,6 +9,7 @@
 
 use anyhow::{Context, Result};
 use endotwin_sim::body::ScopeBody;
+use endotwin_sim::fibre::StrainField;
 use endotwin_sim::fibre::validate::{validate_fbg, validate_fbg_analytic, FbgTruthFrame, FbgValidationOptions, FbgValidationReport, NamedFbgReport};
 use endotwin_sim::phantom::Phantom;
 use endotwin_sim::rng::SimRng;
@@ -87,8 +88,9 @@ pub fn run(scenario: &Scenario) -> Result<FbgReport> {
         t_ns += dt_ns;
     }
     let model = elastic_model(scenario);
-    let opts = FbgValidationOptions { seed: scenario.seed, ..Default::default() };
+    let opts = FbgValidationOptions { seed: scenario.seed, strain_field: StrainField::Cellwise, ..Default::default() };
     let twin = validate_fbg(&scenario.fbg, &model, &scenario.shape_sensing, &frames, &opts).context("validating on the twin")?;
+    let opts = FbgValidationOptions { strain_field: StrainField::Linear, ..opts };
     let analytic = validate_fbg_analytic(&scenario.fbg, &model, &scenario.shape_sensing, &opts, 4.0).context("validating on analytic shapes")?;
     Ok(FbgReport { twin_seconds: seconds, rate_hz: scenario.fbg.rate_hz, twin, analytic })
 }

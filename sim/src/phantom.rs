@@ -87,8 +87,10 @@ pub enum PhantomError {
     },
 }
 
-/// Distance kept before the far end of the lumen for the goal, in metres.
-pub const GOAL_MARGIN_M: f64 = 0.03;
+/// Distance kept before the far end of the lumen for the goal, in metres: two lumen
+/// diameters. Nearer than this the closed end (the caecum) fills the camera's view, there is
+/// no deeper lumen left to servo on, and the navigation task is complete.
+pub const GOAL_MARGIN_M: f64 = 0.10;
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]

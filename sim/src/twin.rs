@@ -120,7 +120,8 @@ impl Twin {
             .map_err(|e| TwinError::new("twin body", ErrorKind::Configuration, e))?;
         let sensed = cfg.endoscope.active_length_m + cfg.endoscope.passive_length_m;
         let fibre = FibreModel::new(&cfg.fibre, sensed, cfg.endoscope.active_length_m)
-            .map_err(|e| TwinError::new("twin fbg", ErrorKind::Configuration, e))?;
+            .map_err(|e| TwinError::new("twin fbg", ErrorKind::Configuration, e))?
+            .with_strain_field(crate::fibre::StrainField::Cellwise);
         let renderer = Renderer::new(&phantom, &cfg.camera, &cfg.lights).map_err(|e| TwinError::new("twin camera", ErrorKind::Configuration, e))?;
         let dt_ns = Stamp::ns_from_seconds(cfg.physics.dt_s).max(1);
         Ok(Self {

@@ -128,7 +128,7 @@ fn validation_meets_the_goals_at_1_khz() {
     let m = model();
     let shape = AnalyticShape::SShape { amplitude_per_m: 3.0, tip_bend_per_m: 10.0, tau_rad_per_m: 1.0, active_length_m: 0.12 };
     let frames = shape.sequence(1.0, 2000, 1000.0, &m);
-    let opts = FbgValidationOptions { seed: 7, warmup_frames: 500 };
+    let opts = FbgValidationOptions { seed: 7, warmup_frames: 500, ..Default::default() };
     let r = validate_fbg(&FibreConfig { rate_hz: 1000.0, ..Default::default() }, &m, &FbgFilterParams::default(), &frames, &opts).unwrap();
     println!("s-shape 1 kHz: {}", serde_json::to_string(&r).unwrap());
     assert!(r.noisy_meets_goals, "{:?}", r.noisy);
@@ -213,7 +213,7 @@ fn scope_truth_points_are_expressed_in_the_base_frame() {
 fn analytic_suite_runs_and_serialises() {
     let m = model();
     let cfg = FibreConfig::default();
-    let opts = FbgValidationOptions { seed: 3, warmup_frames: 50 };
+    let opts = FbgValidationOptions { seed: 3, warmup_frames: 50, ..Default::default() };
     let reports = validate_fbg_analytic(&cfg, &m, &FbgFilterParams::default(), &opts, 1.0).unwrap();
     assert_eq!(reports.len(), 4);
     let json = serde_json::to_string(&reports).unwrap();

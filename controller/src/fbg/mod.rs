@@ -35,7 +35,7 @@ pub use energy::energy;
 pub use kalman::{GratingFilter, GratingMeasurement, ProcessNoise, UpdateOutcome};
 pub use reconstruct::{frame_step, integrate_frames, interp};
 
-use crate::shape::{ElasticModel, ShapeEstimate};
+use crate::shape::{ElasticEnergy, ElasticModel, ShapeEstimate};
 
 /// Parameters of the FBG shape sensor's filter and reconstruction.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -525,9 +525,29 @@ impl FbgShapeSensor {
         self.report = report;
 
         // 5-6: fields at the nodes, frames, shape, energy.
-        let est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded());
+        let mut est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded());
+        est.energy = self.debiased_energy(&est);
         self.last_estimate = Some(est.clone());
         Ok(est)
+    }
+
+    /// The estimate's energy less the noise bias. Energy is quadratic in curvature and torsion,
+    /// so an unbiased estimate x^ = x + n with error variance P reads E[x^2] = x^2 + P: the
+    /// filter's own posterior variances (P_k1 + P_k2 for the curvature vector, P_tau for the
+    /// torsion, per grating, interpolated to the nodes like the fields) are integrated with the
+    /// same rule as the energy and subtracted, each part clamped at zero. Bridged gratings
+    /// (no measurement) carry their prediction's variance.
+    fn debiased_energy(&self, est: &ShapeEstimate) -> ElasticEnergy {
+        let gs = &self.cal.grating_s_m;
+        let var_k: Vec<f64> = self.filters.iter().map(|f| (f.p[(0, 0)] + f.p[(1, 1)]).max(0.0)).collect();
+        let var_t: Vec<f64> = self.filters.iter().map(|f| f.p[(2, 2)].max(0.0)).collect();
+        if var_k.iter().chain(var_t.iter()).any(|v| !v.is_finite()) || gs.is_empty() {
+            return est.energy;
+        }
+        let sd_k: Vec<[f64; 2]> = self.nodes_s.iter().map(|&s| [interp(gs, &var_k, s).sqrt(), 0.0]).collect();
+        let sd_t: Vec<f64> = self.nodes_s.iter().map(|&s| interp(gs, &var_t, s).sqrt()).collect();
+        let bias = energy(&sd_k, &sd_t, &self.nodes_s, &self.model);
+        ElasticEnergy { bending_j: (est.energy.bending_j - bias.bending_j).max(0.0), torsion_j: (est.energy.torsion_j - bias.torsion_j).max(0.0) }
     }
 
     /// Per-grating curvature and torsion predicted `ahead_s` seconds ahead (0: the current

@@ -92,6 +92,7 @@ pub struct FibreModel {
     cal: FbgCalibration,
     dropped: Vec<bool>,
     spin_rad_per_m: f64,
+    field: StrainField,
 }
 
 /// Exact strain of a core at radius `radius_m` and cross-section angle `theta_rad` (from d1
@@ -105,9 +106,30 @@ pub fn core_strain(radius_m: f64, theta_rad: f64, spin_rad_per_m: f64, kappa: [f
     (along * along + across * across).sqrt() / rest - 1.0
 }
 
+/// How the strain between the given nodes is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StrainField {
+    /// Linear between nodes: a smooth rod sampled at its nodes (the analytic shapes).
+    #[default]
+    Linear,
+    /// Each node's strain holds over its Voronoi cell (half way to each neighbour): the
+    /// continuum reading of a discrete rod (Bergou et al., discrete elastic rods), whose
+    /// curvature at a joint is the joint's turning angle spread over its cell, so that the
+    /// rod's own energy sum 1/2 EI kappa_j^2 l_j equals the integral the fibre senses. (Linear
+    /// interpolation between joints under-reads that energy wherever the curvature changes from
+    /// one joint to the next, e.g. at the tendon-bent tip: 6 % on Task 3.) The twin uses this.
+    Cellwise,
+}
+
 /// The strain field at arc length `s_m`, linearly interpolated between the rod's nodes
 /// (proximal first) and held constant beyond the first and last; zero strain for an empty field.
 pub fn strain_at(strain: &[RodStrain], s_m: f64) -> RodStrain {
+    strain_in(strain, s_m, StrainField::Linear)
+}
+
+/// The strain field at arc length `s_m` read as `field` (see [`StrainField`]).
+pub fn strain_in(strain: &[RodStrain], s_m: f64, field: StrainField) -> RodStrain {
     let Some(first) = strain.first() else { return RodStrain { s_m, ..Default::default() } };
     let last = strain[strain.len() - 1];
     if s_m <= first.s_m {
@@ -118,10 +140,15 @@ pub fn strain_at(strain: &[RodStrain], s_m: f64) -> RodStrain {
     }
     let i = strain.partition_point(|n| n.s_m <= s_m); // strain[i-1].s <= s < strain[i].s
     let (a, b) = (strain[i - 1], strain[i]);
-    let h = b.s_m - a.s_m;
-    let t = if h > 0.0 { (s_m - a.s_m) / h } else { 0.0 };
-    let l = |x: f64, y: f64| x + t * (y - x);
-    RodStrain { s_m, kappa: [l(a.kappa[0], b.kappa[0]), l(a.kappa[1], b.kappa[1])], tau: l(a.tau, b.tau), axial: l(a.axial, b.axial) }
+    match field {
+        StrainField::Cellwise => RodStrain { s_m, ..if s_m - a.s_m < b.s_m - s_m { a } else { b } },
+        StrainField::Linear => {
+            let h = b.s_m - a.s_m;
+            let t = if h > 0.0 { (s_m - a.s_m) / h } else { 0.0 };
+            let l = |x: f64, y: f64| x + t * (y - x);
+            RodStrain { s_m, kappa: [l(a.kappa[0], b.kappa[0]), l(a.kappa[1], b.kappa[1])], tau: l(a.tau, b.tau), axial: l(a.axial, b.axial) }
+        }
+    }
 }
 
 impl FibreModel {
@@ -191,7 +218,13 @@ impl FibreModel {
             active_length_m,
         };
         cal.validate().map_err(|reason| FibreError::Config { field: "fibre", reason })?;
-        Ok(FibreModel { cfg: cfg.clone(), cal, dropped, spin_rad_per_m: spin })
+        Ok(FibreModel { cfg: cfg.clone(), cal, dropped, spin_rad_per_m: spin, field: StrainField::Linear })
+    }
+
+    /// Reads the strain given to [`FibreModel::sample`] as `field` (default: linear).
+    pub fn with_strain_field(mut self, field: StrainField) -> Self {
+        self.field = field;
+        self
     }
 
     /// The calibration data the vendor would ship with this fibre.
@@ -228,7 +261,7 @@ impl FibreModel {
         let pe = self.cfg.photoelastic;
         for j in 0..ng {
             let s = self.cal.grating_s_m[j];
-            let st = strain_at(strain, s);
+            let st = strain_in(strain, s, self.field);
             for c in 0..nc {
                 let core = &self.cal.cores[c];
                 let lambda0 = self.cal.base_wavelength_nm[j * nc + c];

@@ -184,11 +184,13 @@ pub struct FbgValidationOptions {
     pub seed: u64,
     /// Frames at the start left out of the statistics while the filters settle.
     pub warmup_frames: usize,
+    /// How the fibre reads the frames' strain nodes (cellwise for the twin's discrete rod).
+    pub strain_field: crate::fibre::StrainField,
 }
 
 impl Default for FbgValidationOptions {
     fn default() -> Self {
-        Self { seed: 0, warmup_frames: 100 }
+        Self { seed: 0, warmup_frames: 100, strain_field: crate::fibre::StrainField::Linear }
     }
 }
 
@@ -363,7 +365,7 @@ pub fn validate_fbg(
     let l = model.sensed_length_m;
     let run = |noise_pm: f64| -> Result<(FbgErrorStats, FibreModel), FibreError> {
         let fc = FibreConfig { noise_pm, ..cfg.clone() };
-        let mut fibre = FibreModel::new(&fc, l, model.active_length_m)?;
+        let mut fibre = FibreModel::new(&fc, l, model.active_length_m)?.with_strain_field(opts.strain_field);
         let p = FbgFilterParams { wavelength_noise_pm: noise_pm.max(0.01), ..params.clone() };
         let mut sensor = FbgShapeSensor::new(fibre.calibration().clone(), model.clone(), p).map_err(|e| FibreError::Sensor(e.to_string()))?;
         let mut rng = SimRng::new(opts.seed).fork("fbg");
