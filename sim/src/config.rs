@@ -127,11 +127,13 @@ pub struct EndoscopeConfig {
     pub torsional_stiffness_nm2: f64,
     /// Mass per unit length, in kg/m.
     pub linear_density_kg_per_m: f64,
-    /// Number of rigid links over the whole length (default 25, 40 mm links, chosen by
-    /// `validate physics`: rapier's impulse chain is softer than the rod by a bias that grows
-    /// with the link count and shrinks with the solver iterations).
+    /// Number of rigid links over the whole length (default 25, 40 mm links: discretisation
+    /// error of a tip-loaded cantilever 1 / (4 N^2) = 0.04 %, 3 links in the active section,
+    /// checked by `validate physics`).
     pub links: u32,
-    /// Joint damping as a fraction of critical damping of one joint (dimensionless).
+    /// Joint damping as a fraction of critical damping of one joint (dimensionless; default 0:
+    /// rapier's motor damping biases the static equilibrium, about +1 % per 0.1 on the gravity
+    /// sag; the links' damping against the lumen damps the rod instead).
     pub damping_ratio: f64,
     /// Length of shaft already inserted past the entry at t = 0, in metres.
     pub initial_insertion_m: f64,
@@ -148,7 +150,7 @@ impl Default for EndoscopeConfig {
             torsional_stiffness_nm2: 0.15,
             linear_density_kg_per_m: 0.25,
             links: 25,
-            damping_ratio: 0.7,
+            damping_ratio: 0.0,
             initial_insertion_m: 0.15,
         }
     }
@@ -203,13 +205,13 @@ pub struct PhysicsConfig {
     pub gravity_m_s2: [f64; 3],
     /// Coulomb friction coefficient between the endoscope and the phantom wall.
     pub wall_friction: f64,
-    /// Solver iterations (rapier substeps) per step (default 32, chosen by `validate physics`).
+    /// Solver iterations (rapier substeps) per step (default 4, chosen by `validate physics`).
     pub solver_iterations: u32,
 }
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
-        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 32 }
+        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 4 }
     }
 }
 

@@ -12,15 +12,17 @@
 //! * a 1 m insertion into the Task 3 phantom at 20 mm/s with the tip steered along the
 //!   centreline by a scripted (truth-based) command: penetration <= 1 mm, no NaN, progress > 0.9 m.
 //!
-//! Status (default chain: 25 cells / 26 rapier bodies, 32 solver iterations, dt 2 ms): the
-//! tendon arc, penetration and NaN checks pass; the other static checks fail by a systematic
-//! softness of rapier's impulse-joint chain (tip load +5.9 %, elastica +4.5 %, twist +9.0 %,
-//! sag +17.6 %). The bias is not in the discretisation (the staggered grid is exact for the
-//! twist and the arc): it grows with the body count and shrinks with the substeps (small-load
-//! error +73 % with 50 links at 16 iterations, +1 % with 20 links at 24). Rapier multibody
-//! joints are exact but cost about 60 ms a step for 50 links. The Task 3 insertion needs about
-//! 15 N of push past the sigmoid: with a 5 N wheel limit (10 N squeeze) the wheels slip and it
-//! stalls at 0.59 m; with the default 20 N limit it reaches about 1.17 m.
+//! Status (default chain: 25 cells / 26 rapier bodies, 4 solver substeps, dt 2 ms, joint
+//! damping 0, link rotary inertia x100): every check passes, the static ones within 0.1 %.
+//! The earlier softness of the impulse chain (+6 % to +18 % at 32 substeps) was a solver bias
+//! of rapier's soft constraints, not of the rod model: the static equilibrium reached by one
+//! PGS sweep plus one unbiased stabilisation sweep per substep departs from the spring law by
+//! a term that grows with the joint motors' damping c (it enters the motor's constraint
+//! regularisation) and with (omega h)^2, omega = sqrt(k / I) of a link; see
+//! [`crate::body::DEFAULT_INERTIA_SCALE`] for the inertia scaling and its cost. Measured with
+//! 25 links, zero joint damping: small-load error +55 % at 4 substeps and -0.004 % at 32 with
+//! the links' own inertia; +0.03 % at 4 substeps with 100x rotary inertia. The Task 3 insertion
+//! needs about 15 N of push past the sigmoid (default wheel limit 20 N).
 
 use nalgebra::Vector3;
 use serde::Serialize;

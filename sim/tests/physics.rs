@@ -219,11 +219,8 @@ fn static_validation_checks_run() {
     }
 }
 
-/// KNOWN FAILING (see the report): the rapier impulse-joint chain is softer than the rod's
-/// analytic stiffness by a bias that grows with the link count and shrinks with the solver
-/// substeps. Kept as the acceptance test; run with `-- --ignored`.
+/// The acceptance test of the static checks (default chain, default solver settings).
 #[test]
-#[ignore]
 fn static_validation_checks_pass() {
     for c in static_checks() {
         assert!(c.pass, "{c:?}");

@@ -441,8 +441,19 @@ pub const SCOPE_STRETCH_STIFFNESS_N: f64 = 0.0;
 /// Joint formulation of the scope (see [`rod::RodParams::multibody`]).
 pub const USE_MULTIBODY: bool = false;
 
-/// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]).
-pub const DEFAULT_INERTIA_SCALE: f64 = 1.0;
+/// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]): 100.
+///
+/// Why: rapier's soft-constraint solver (one PGS sweep per substep plus an unbiased
+/// stabilisation sweep) reaches a static equilibrium that differs from the spring law by a
+/// bias that grows with (omega h)^2, omega the highest joint frequency sqrt(k / I) and h the
+/// substep. A link's own rotary inertia is tiny (torsion: 1/2 m r^2), so that bias was +9 %
+/// on the end-torque twist at 32 substeps. Scaling the links' rotary inertia (not their mass,
+/// not any stiffness) lowers omega tenfold: the statics (`validate physics`) then match the
+/// analytic answers within 0.1 % at 4 to 8 substeps. The price is in the dynamics only: the
+/// torsional wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope) and the
+/// link-scale bending modes by about 5x; the rod's lowest bending modes, carried by the
+/// translational mass, are unchanged within about 1 %.
+pub const DEFAULT_INERTIA_SCALE: f64 = 100.0;
 
 impl Motors for ScopeBody {
     type Error = TwinMotorError;
