@@ -80,8 +80,8 @@ pub struct ScopeBody {
     centreline: Centreline,
     entry_dir: Vector3<f64>,
     initial_insertion_m: f64,
-    wall_colliders: Vec<ColliderHandle>,
-    phantom_wall: ColliderHandle,
+    /// Wall colliders: true for the phantom's, false for the guide tube's.
+    wall_colliders: HashMap<ColliderHandle, bool>,
     collider_link: HashMap<ColliderHandle, usize>,
     pending_cmd: [f64; 3],
     halted: bool,
@@ -141,6 +141,60 @@ pub fn add_wall(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &
         .friction_combine_rule(CoefficientCombineRule::Min)
         .collision_groups(InteractionGroups::new(WALL_GROUP, ROD_GROUP, InteractionTestMode::And));
     Ok(world.colliders.insert(col))
+}
+
+/// Edge of the cubic cells that split a wall mesh into colliders, in metres.
+pub const WALL_CHUNK_M: f64 = 0.05;
+
+/// Adds a fixed wall as several trimesh colliders, one per [`WALL_CHUNK_M`] cube of triangle
+/// centroids (vertices stored relative to the chunk's centre, the collider placed there).
+///
+/// Why: rapier recycles a contact pair (skips its narrow phase) while the pair's relative pose
+/// drifts less than a bound scaled by the shapes' extents about their origins; one phantom-sized
+/// trimesh never qualifies, 5 cm chunks do, and the broad phase culls far chunks. The surface is
+/// the same triangles (no decimation). Chunks are ordered by cell index (deterministic).
+pub fn add_wall_chunked(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<Vec<ColliderHandle>, BodyError> {
+    let mut cells: std::collections::BTreeMap<[i64; 3], Vec<[u32; 3]>> = std::collections::BTreeMap::new();
+    for t in &mesh.triangles {
+        let mut c = [0.0f64; 3];
+        for &i in t {
+            let v = mesh.vertices.get(i as usize).ok_or_else(|| BodyError::Phantom { name: name.into(), message: format!("triangle index {i} out of range") })?;
+            for k in 0..3 {
+                c[k] += v[k] / 3.0;
+            }
+        }
+        if c.iter().any(|x| !x.is_finite()) {
+            return Err(BodyError::Phantom { name: name.into(), message: "non-finite vertex".into() });
+        }
+        let key = [(c[0] / WALL_CHUNK_M).floor() as i64, (c[1] / WALL_CHUNK_M).floor() as i64, (c[2] / WALL_CHUNK_M).floor() as i64];
+        cells.entry(key).or_default().push(*t);
+    }
+    let mut out = Vec::with_capacity(cells.len());
+    for (key, tris) in cells {
+        let centre = Vector3::new((key[0] as f64 + 0.5) * WALL_CHUNK_M, (key[1] as f64 + 0.5) * WALL_CHUNK_M, (key[2] as f64 + 0.5) * WALL_CHUNK_M);
+        let mut remap: HashMap<u32, u32> = HashMap::new();
+        let mut verts: Vec<Vector> = Vec::new();
+        let mut idx: Vec<[u32; 3]> = Vec::with_capacity(tris.len());
+        for t in &tris {
+            let mut nt = [0u32; 3];
+            for (k, &i) in t.iter().enumerate() {
+                nt[k] = *remap.entry(i).or_insert_with(|| {
+                    let v = mesh.vertices[i as usize];
+                    verts.push(Vector::new((v[0] - centre.x) as f32, (v[1] - centre.y) as f32, (v[2] - centre.z) as f32));
+                    (verts.len() - 1) as u32
+                });
+            }
+            idx.push(nt);
+        }
+        let col = ColliderBuilder::trimesh_with_flags(verts, idx, WALL_MESH_FLAGS)
+            .map_err(|e| BodyError::Phantom { name: name.into(), message: format!("trimesh collider: {e:?}") })?
+            .translation(rod::to_vec(&centre))
+            .friction(friction as f32)
+            .friction_combine_rule(CoefficientCombineRule::Min)
+            .collision_groups(InteractionGroups::new(WALL_GROUP, ROD_GROUP, InteractionTestMode::And));
+        out.push(world.colliders.insert(col));
+    }
+    Ok(out)
 }
 
 impl ScopeBody {
@@ -233,11 +287,12 @@ impl ScopeBody {
             }
         }
         let collider_link: HashMap<ColliderHandle, usize> = rod.colliders.iter().enumerate().map(|(i, h)| (*h, i)).collect();
-        let wall = add_wall(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
+        let walls = add_wall_chunked(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
         let guide_frame = frame_along(Vector3::from(p0), entry_dir, down);
         let guide_len = behind + 0.1;
         let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 24, ((guide_len / 0.05).ceil() as usize).max(1));
-        let guide_h = add_wall(&mut rod.world, &guide, 0.0, "guide tube")?;
+        let guide_h = add_wall_chunked(&mut rod.world, &guide, 0.0, "guide tube")?;
+        let wall_colliders: HashMap<ColliderHandle, bool> = walls.iter().map(|h| (*h, true)).chain(guide_h.iter().map(|h| (*h, false))).collect();
         // Active joints: the share of each joint's Voronoi cell inside the active section.
         let s_active = scope.passive_length_m;
         let mut active_joints = Vec::new();
@@ -260,8 +315,7 @@ impl ScopeBody {
             centreline: phantom.centreline.clone(),
             entry_dir,
             initial_insertion_m: scope.initial_insertion_m,
-            wall_colliders: vec![wall, guide_h],
-            phantom_wall: wall,
+            wall_colliders,
             collider_link,
             pending_cmd: [0.0; 3],
             halted: false,
@@ -357,7 +411,7 @@ impl ScopeBody {
     /// (exact for generated phantoms up to the mesh's chord error).
     pub fn max_wall_penetration_m(&self) -> f64 {
         let mut pen: f64 = 0.0;
-        for c in self.contacts_with(Some(self.phantom_wall)) {
+        for c in self.contacts_with(true) {
             pen = pen.max(c.penetration_m);
         }
         let r = self.rod.params.radius_m;
@@ -384,28 +438,28 @@ impl ScopeBody {
     /// Current wall contacts (points within the contact prediction distance that carry a
     /// force or overlap), with their normal forces (solver impulse / dt).
     pub fn contacts(&self) -> Vec<Contact> {
-        self.contacts_with(None)
+        self.contacts_with(false)
     }
 
-    /// Contacts with one wall collider (or all walls).
-    fn contacts_with(&self, only: Option<ColliderHandle>) -> Vec<Contact> {
+    /// Contacts with the walls (only the phantom's when `phantom_only`).
+    fn contacts_with(&self, phantom_only: bool) -> Vec<Contact> {
         let mut out = Vec::new();
         let w = &self.rod.world;
         for pair in w.narrow_phase.contact_pairs() {
             let (c1, c2) = (pair.collider1, pair.collider2);
             let (link, link_is_1) = match (self.collider_link.get(&c1), self.collider_link.get(&c2)) {
-                (Some(i), None) if self.wall_colliders.contains(&c2) => (*i, true),
-                (None, Some(i)) if self.wall_colliders.contains(&c1) => (*i, false),
+                (Some(i), None) if self.wall_colliders.contains_key(&c2) => (*i, true),
+                (None, Some(i)) if self.wall_colliders.contains_key(&c1) => (*i, false),
                 _ => continue,
             };
             let wall = if link_is_1 { c2 } else { c1 };
-            if only.is_some_and(|w| w != wall) {
+            if phantom_only && !self.wall_colliders.get(&wall).copied().unwrap_or(false) {
                 continue;
             }
             let PairContacts::Rigid(rc) = &pair.contacts else { continue };
             let Some(col) = w.colliders.get(if link_is_1 { c1 } else { c2 }) else { continue };
             let pose = col.position();
-            for m in &rc.manifolds {
+            for m in rc.solver_manifolds() {
                 for pt in &m.points {
                     let f = pt.data.impulse as f64 / self.dt_s;
                     let pen = (-pt.dist as f64).max(0.0);

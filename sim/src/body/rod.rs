@@ -30,6 +30,13 @@ pub const WALL_GROUP: Group = Group::GROUP_2;
 /// Natural frequency of the (soft-constraint) wall contacts, in Hz.
 pub const CONTACT_HZ: f32 = 1000.0;
 
+/// Largest drift of a contact pair for which rapier reuses its contact points, in metres.
+pub const CONTACT_RECYCLE_M: f32 = 0.0005;
+
+/// Whether rapier clusters the per-triangle manifolds of a link-wall pair into at most 4
+/// points per contact plane before solving (the contact truth reads the solved clusters).
+pub const CONTACT_CLUSTERING: bool = true;
+
 /// How the proximal end (s = 0) is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BaseMode {
@@ -216,7 +223,10 @@ impl Rod {
         // Scale lengths to the scope (centimetres): allowed contact error 0.1 mm instead of 1 mm.
         ip.length_unit = 0.1;
         ip.normalized_prediction_distance = 0.01; // 1 mm
-        ip.contact_clustering = false;
+        ip.contact_clustering = CONTACT_CLUSTERING;
+        // Recycle a contact pair's points only while it drifts less than 0.5 mm (rapier's
+        // default 5 mm at this length unit is a visible fraction of the 6 mm clearance).
+        ip.normalized_contact_recycle_distance = CONTACT_RECYCLE_M / ip.length_unit;
         // Stiff wall contacts: rapier's defaults (30 Hz / 60 Hz, mass-scaled) let a 10 g link
         // pushed with a few newtons sink by centimetres; 1 kHz keeps it below 0.1 mm.
         ip.contact_softness = SpringCoefficients::new(CONTACT_HZ, 5.0);
