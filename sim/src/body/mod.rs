@@ -144,14 +144,16 @@ pub fn add_wall(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &
 }
 
 /// Edge of the cubic cells that split a wall mesh into colliders, in metres.
-pub const WALL_CHUNK_M: f64 = 0.05;
+pub const WALL_CHUNK_M: f64 = 0.03;
 
 /// Adds a fixed wall as several trimesh colliders, one per [`WALL_CHUNK_M`] cube of triangle
 /// centroids (vertices stored relative to the chunk's centre, the collider placed there).
 ///
 /// Why: rapier recycles a contact pair (skips its narrow phase) while the pair's relative pose
 /// drifts less than a bound scaled by the shapes' extents about their origins; one phantom-sized
-/// trimesh never qualifies, 5 cm chunks do, and the broad phase culls far chunks. The surface is
+/// trimesh never qualifies, 3 cm chunks do, and the broad phase culls far chunks (1 m Task 3
+/// insertion, 4 substeps: one mesh 0.59 ms a step, 10 cm chunks 0.51, 5 cm 0.49, 3 cm 0.38, 2 cm
+/// 0.40, 1.2 cm 0.44, with a 0.5 mm recycle distance and no clustering: 0.49). The surface is
 /// the same triangles (no decimation). Chunks are ordered by cell index (deterministic).
 pub fn add_wall_chunked(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<Vec<ColliderHandle>, BodyError> {
     let mut cells: std::collections::BTreeMap<[i64; 3], Vec<[u32; 3]>> = std::collections::BTreeMap::new();

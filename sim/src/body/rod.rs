@@ -30,8 +30,9 @@ pub const WALL_GROUP: Group = Group::GROUP_2;
 /// Natural frequency of the (soft-constraint) wall contacts, in Hz.
 pub const CONTACT_HZ: f32 = 1000.0;
 
-/// Largest drift of a contact pair for which rapier reuses its contact points, in metres.
-pub const CONTACT_RECYCLE_M: f32 = 0.0005;
+/// Largest drift of a contact pair for which rapier reuses its contact points, in metres
+/// (the contact prediction distance).
+pub const CONTACT_RECYCLE_M: f32 = 0.001;
 
 /// Whether rapier clusters the per-triangle manifolds of a link-wall pair into at most 4
 /// points per contact plane before solving (the contact truth reads the solved clusters).
@@ -224,8 +225,10 @@ impl Rod {
         ip.length_unit = 0.1;
         ip.normalized_prediction_distance = 0.01; // 1 mm
         ip.contact_clustering = CONTACT_CLUSTERING;
-        // Recycle a contact pair's points only while it drifts less than 0.5 mm (rapier's
-        // default 5 mm at this length unit is a visible fraction of the 6 mm clearance).
+        // Recycle a contact pair's points only while it drifts less than 1 mm, the contact
+        // prediction distance (rapier's default, 5 mm at this length unit, is most of the
+        // scope's clearance in the folds). Measured on the 1 m Task 3 insertion: 0.2 mm ->
+        // 0.64 ms a step, 1 mm -> 0.28 ms, same penetration (0.47 mm) and progress.
         ip.normalized_contact_recycle_distance = CONTACT_RECYCLE_M / ip.length_unit;
         // Stiff wall contacts: rapier's defaults (30 Hz / 60 Hz, mass-scaled) let a 10 g link
         // pushed with a few newtons sink by centimetres; 1 kHz keeps it below 0.1 mm.
