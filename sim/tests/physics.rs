@@ -1,6 +1,6 @@
 //! Physics tests of the twin's body and phantoms: determinism, broken meshes, the validation
-//! checks (the static ones here; the 50 s insertion is `#[ignore]`d in the debug profile and
-//! run by `endotwin validate physics`).
+//! checks (the static ones and the 50 s simulated Task 3 insertion: about 4 s and 9 s in the
+//! debug profile, 2 s and 7 s in release).
 
 use std::path::PathBuf;
 
@@ -227,10 +227,8 @@ fn static_validation_checks_pass() {
     }
 }
 
-/// The 1 m Task 3 insertion (25 000 steps): slow in the debug profile; run with
-/// `cargo test -p endotwin-sim --release -- --ignored` or `endotwin validate physics`.
+/// The 1 m Task 3 insertion (25 000 steps of 2 ms).
 #[test]
-#[ignore]
 fn task3_insertion_check_passes() {
     for c in vp::check_insertion() {
         assert!(c.pass, "{c:?}");

@@ -12,7 +12,12 @@
 //! orientation to the clamp or the insertion drive.
 //! * The joint springs are rapier "force-based" motors (an implicit spring-damper solved with
 //!   the constraints), so the stiff rod is stable at the physics step; damping is a fraction
-//!   of one joint's critical damping, c = 2 zeta sqrt(k I).
+//!   of one joint's critical damping, c = 2 zeta sqrt(k I) (default zeta = 0: the motor
+//!   damping enters rapier's constraint regularisation and biases the static equilibrium).
+//! * Static accuracy: rapier's soft-constraint substepping reaches an equilibrium off the
+//!   spring law by a bias of order (omega h)^2 (omega = sqrt(k / I) of a link, h the substep);
+//!   the links carry 100x their rotary inertia ([`RodParams::inertia_scale`], statics
+//!   unchanged), which brings the bias below 0.1 % at 4 substeps of a 2 ms step.
 //! * Rest angles of the joints are settable (the tendons use them to impose curvature).
 //!
 //! Why impulse joints and not rapier multibodies: the reduced-coordinate multibody solve is
