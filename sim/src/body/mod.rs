@@ -505,10 +505,13 @@ pub const USE_MULTIBODY: bool = false;
 /// substep. A link's own rotary inertia is tiny (torsion: 1/2 m r^2), so that bias was +9 %
 /// on the end-torque twist at 32 substeps. Scaling the links' rotary inertia (not their mass,
 /// not any stiffness) lowers omega tenfold: the statics (`validate physics`) then match the
-/// analytic answers within 0.1 % at 4 to 8 substeps. The price is in the dynamics only: the
-/// torsional wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope) and the
-/// link-scale bending modes by about 5x; the rod's lowest bending modes, carried by the
-/// translational mass, are unchanged within about 1 %.
+/// analytic answers within 0.1 % at 4 substeps. The price is in the dynamics only: the
+/// torsional wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope), and
+/// bending acquires a Rayleigh rotary-inertia term with radius of gyration r_g = sqrt(100
+/// (l^2/12 + r^2/4)) = 0.13 m, so a bending mode of wavenumber k is slowed by
+/// 1 / sqrt(1 + (r_g k)^2): about 3 % for the first mode of a free 1 m cantilever, about 20 %
+/// for that of a free 0.3 m length, more for shorter waves. The insertion is quasi-static
+/// (20 mm/s, lumen damping), where this does not show; a dynamic study should lower it.
 pub const DEFAULT_INERTIA_SCALE: f64 = 100.0;
 
 impl Motors for ScopeBody {
