@@ -80,8 +80,8 @@ pub struct ScopeBody {
     centreline: Centreline,
     entry_dir: Vector3<f64>,
     initial_insertion_m: f64,
-    wall_colliders: Vec<ColliderHandle>,
-    phantom_wall: ColliderHandle,
+    /// Wall colliders: true for the phantom's, false for the guide tube's.
+    wall_colliders: HashMap<ColliderHandle, bool>,
     collider_link: HashMap<ColliderHandle, usize>,
     pending_cmd: [f64; 3],
     halted: bool,
@@ -141,6 +141,62 @@ pub fn add_wall(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &
         .friction_combine_rule(CoefficientCombineRule::Min)
         .collision_groups(InteractionGroups::new(WALL_GROUP, ROD_GROUP, InteractionTestMode::And));
     Ok(world.colliders.insert(col))
+}
+
+/// Edge of the cubic cells that split a wall mesh into colliders, in metres.
+pub const WALL_CHUNK_M: f64 = 0.03;
+
+/// Adds a fixed wall as several trimesh colliders, one per [`WALL_CHUNK_M`] cube of triangle
+/// centroids (vertices stored relative to the chunk's centre, the collider placed there).
+///
+/// Why: rapier recycles a contact pair (skips its narrow phase) while the pair's relative pose
+/// drifts less than a bound scaled by the shapes' extents about their origins; one phantom-sized
+/// trimesh never qualifies, 3 cm chunks do, and the broad phase culls far chunks (1 m Task 3
+/// insertion, 4 substeps: one mesh 0.59 ms a step, 10 cm chunks 0.51, 5 cm 0.49, 3 cm 0.38, 2 cm
+/// 0.40, 1.2 cm 0.44, with a 0.5 mm recycle distance and no clustering: 0.49). The surface is
+/// the same triangles (no decimation). Chunks are ordered by cell index (deterministic).
+pub fn add_wall_chunked(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<Vec<ColliderHandle>, BodyError> {
+    let mut cells: std::collections::BTreeMap<[i64; 3], Vec<[u32; 3]>> = std::collections::BTreeMap::new();
+    for t in &mesh.triangles {
+        let mut c = [0.0f64; 3];
+        for &i in t {
+            let v = mesh.vertices.get(i as usize).ok_or_else(|| BodyError::Phantom { name: name.into(), message: format!("triangle index {i} out of range") })?;
+            for k in 0..3 {
+                c[k] += v[k] / 3.0;
+            }
+        }
+        if c.iter().any(|x| !x.is_finite()) {
+            return Err(BodyError::Phantom { name: name.into(), message: "non-finite vertex".into() });
+        }
+        let key = [(c[0] / WALL_CHUNK_M).floor() as i64, (c[1] / WALL_CHUNK_M).floor() as i64, (c[2] / WALL_CHUNK_M).floor() as i64];
+        cells.entry(key).or_default().push(*t);
+    }
+    let mut out = Vec::with_capacity(cells.len());
+    for (key, tris) in cells {
+        let centre = Vector3::new((key[0] as f64 + 0.5) * WALL_CHUNK_M, (key[1] as f64 + 0.5) * WALL_CHUNK_M, (key[2] as f64 + 0.5) * WALL_CHUNK_M);
+        let mut remap: HashMap<u32, u32> = HashMap::new();
+        let mut verts: Vec<Vector> = Vec::new();
+        let mut idx: Vec<[u32; 3]> = Vec::with_capacity(tris.len());
+        for t in &tris {
+            let mut nt = [0u32; 3];
+            for (k, &i) in t.iter().enumerate() {
+                nt[k] = *remap.entry(i).or_insert_with(|| {
+                    let v = mesh.vertices[i as usize];
+                    verts.push(Vector::new((v[0] - centre.x) as f32, (v[1] - centre.y) as f32, (v[2] - centre.z) as f32));
+                    (verts.len() - 1) as u32
+                });
+            }
+            idx.push(nt);
+        }
+        let col = ColliderBuilder::trimesh_with_flags(verts, idx, WALL_MESH_FLAGS)
+            .map_err(|e| BodyError::Phantom { name: name.into(), message: format!("trimesh collider: {e:?}") })?
+            .translation(rod::to_vec(&centre))
+            .friction(friction as f32)
+            .friction_combine_rule(CoefficientCombineRule::Min)
+            .collision_groups(InteractionGroups::new(WALL_GROUP, ROD_GROUP, InteractionTestMode::And));
+        out.push(world.colliders.insert(col));
+    }
+    Ok(out)
 }
 
 impl ScopeBody {
@@ -233,11 +289,12 @@ impl ScopeBody {
             }
         }
         let collider_link: HashMap<ColliderHandle, usize> = rod.colliders.iter().enumerate().map(|(i, h)| (*h, i)).collect();
-        let wall = add_wall(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
+        let walls = add_wall_chunked(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
         let guide_frame = frame_along(Vector3::from(p0), entry_dir, down);
         let guide_len = behind + 0.1;
         let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 24, ((guide_len / 0.05).ceil() as usize).max(1));
-        let guide_h = add_wall(&mut rod.world, &guide, 0.0, "guide tube")?;
+        let guide_h = add_wall_chunked(&mut rod.world, &guide, 0.0, "guide tube")?;
+        let wall_colliders: HashMap<ColliderHandle, bool> = walls.iter().map(|h| (*h, true)).chain(guide_h.iter().map(|h| (*h, false))).collect();
         // Active joints: the share of each joint's Voronoi cell inside the active section.
         let s_active = scope.passive_length_m;
         let mut active_joints = Vec::new();
@@ -260,8 +317,7 @@ impl ScopeBody {
             centreline: phantom.centreline.clone(),
             entry_dir,
             initial_insertion_m: scope.initial_insertion_m,
-            wall_colliders: vec![wall, guide_h],
-            phantom_wall: wall,
+            wall_colliders,
             collider_link,
             pending_cmd: [0.0; 3],
             halted: false,
@@ -357,7 +413,7 @@ impl ScopeBody {
     /// (exact for generated phantoms up to the mesh's chord error).
     pub fn max_wall_penetration_m(&self) -> f64 {
         let mut pen: f64 = 0.0;
-        for c in self.contacts_with(Some(self.phantom_wall)) {
+        for c in self.contacts_with(true) {
             pen = pen.max(c.penetration_m);
         }
         let r = self.rod.params.radius_m;
@@ -384,28 +440,28 @@ impl ScopeBody {
     /// Current wall contacts (points within the contact prediction distance that carry a
     /// force or overlap), with their normal forces (solver impulse / dt).
     pub fn contacts(&self) -> Vec<Contact> {
-        self.contacts_with(None)
+        self.contacts_with(false)
     }
 
-    /// Contacts with one wall collider (or all walls).
-    fn contacts_with(&self, only: Option<ColliderHandle>) -> Vec<Contact> {
+    /// Contacts with the walls (only the phantom's when `phantom_only`).
+    fn contacts_with(&self, phantom_only: bool) -> Vec<Contact> {
         let mut out = Vec::new();
         let w = &self.rod.world;
         for pair in w.narrow_phase.contact_pairs() {
             let (c1, c2) = (pair.collider1, pair.collider2);
             let (link, link_is_1) = match (self.collider_link.get(&c1), self.collider_link.get(&c2)) {
-                (Some(i), None) if self.wall_colliders.contains(&c2) => (*i, true),
-                (None, Some(i)) if self.wall_colliders.contains(&c1) => (*i, false),
+                (Some(i), None) if self.wall_colliders.contains_key(&c2) => (*i, true),
+                (None, Some(i)) if self.wall_colliders.contains_key(&c1) => (*i, false),
                 _ => continue,
             };
             let wall = if link_is_1 { c2 } else { c1 };
-            if only.is_some_and(|w| w != wall) {
+            if phantom_only && !self.wall_colliders.get(&wall).copied().unwrap_or(false) {
                 continue;
             }
             let PairContacts::Rigid(rc) = &pair.contacts else { continue };
             let Some(col) = w.colliders.get(if link_is_1 { c1 } else { c2 }) else { continue };
             let pose = col.position();
-            for m in &rc.manifolds {
+            for m in rc.solver_manifolds() {
                 for pt in &m.points {
                     let f = pt.data.impulse as f64 / self.dt_s;
                     let pen = (-pt.dist as f64).max(0.0);
@@ -441,8 +497,22 @@ pub const SCOPE_STRETCH_STIFFNESS_N: f64 = 0.0;
 /// Joint formulation of the scope (see [`rod::RodParams::multibody`]).
 pub const USE_MULTIBODY: bool = false;
 
-/// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]).
-pub const DEFAULT_INERTIA_SCALE: f64 = 1.0;
+/// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]): 100.
+///
+/// Why: rapier's soft-constraint solver (one PGS sweep per substep plus an unbiased
+/// stabilisation sweep) reaches a static equilibrium that differs from the spring law by a
+/// bias that grows with (omega h)^2, omega the highest joint frequency sqrt(k / I) and h the
+/// substep. A link's own rotary inertia is tiny (torsion: 1/2 m r^2), so that bias was +9 %
+/// on the end-torque twist at 32 substeps. Scaling the links' rotary inertia (not their mass,
+/// not any stiffness) lowers omega tenfold: the statics (`validate physics`) then match the
+/// analytic answers within 0.1 % at 4 substeps. The price is in the dynamics only: the
+/// torsional wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope), and
+/// bending acquires a Rayleigh rotary-inertia term with radius of gyration r_g = sqrt(100
+/// (l^2/12 + r^2/4)) = 0.13 m, so a bending mode of wavenumber k is slowed by
+/// 1 / sqrt(1 + (r_g k)^2): about 3 % for the first mode of a free 1 m cantilever, about 20 %
+/// for that of a free 0.3 m length, more for shorter waves. The insertion is quasi-static
+/// (20 mm/s, lumen damping), where this does not show; a dynamic study should lower it.
+pub const DEFAULT_INERTIA_SCALE: f64 = 100.0;
 
 impl Motors for ScopeBody {
     type Error = TwinMotorError;

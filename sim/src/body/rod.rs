@@ -12,7 +12,12 @@
 //! orientation to the clamp or the insertion drive.
 //! * The joint springs are rapier "force-based" motors (an implicit spring-damper solved with
 //!   the constraints), so the stiff rod is stable at the physics step; damping is a fraction
-//!   of one joint's critical damping, c = 2 zeta sqrt(k I).
+//!   of one joint's critical damping, c = 2 zeta sqrt(k I) (default zeta = 0: the motor
+//!   damping enters rapier's constraint regularisation and biases the static equilibrium).
+//! * Static accuracy: rapier's soft-constraint substepping reaches an equilibrium off the
+//!   spring law by a bias of order (omega h)^2 (omega = sqrt(k / I) of a link, h the substep);
+//!   the links carry 100x their rotary inertia ([`RodParams::inertia_scale`], statics
+//!   unchanged), which brings the bias below 0.1 % at 4 substeps of a 2 ms step.
 //! * Rest angles of the joints are settable (the tendons use them to impose curvature).
 //!
 //! Why impulse joints and not rapier multibodies: the reduced-coordinate multibody solve is
@@ -29,6 +34,14 @@ pub const WALL_GROUP: Group = Group::GROUP_2;
 
 /// Natural frequency of the (soft-constraint) wall contacts, in Hz.
 pub const CONTACT_HZ: f32 = 1000.0;
+
+/// Largest drift of a contact pair for which rapier reuses its contact points, in metres
+/// (the contact prediction distance).
+pub const CONTACT_RECYCLE_M: f32 = 0.001;
+
+/// Whether rapier clusters the per-triangle manifolds of a link-wall pair into at most 4
+/// points per contact plane before solving (the contact truth reads the solved clusters).
+pub const CONTACT_CLUSTERING: bool = true;
 
 /// How the proximal end (s = 0) is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -216,7 +229,12 @@ impl Rod {
         // Scale lengths to the scope (centimetres): allowed contact error 0.1 mm instead of 1 mm.
         ip.length_unit = 0.1;
         ip.normalized_prediction_distance = 0.01; // 1 mm
-        ip.contact_clustering = false;
+        ip.contact_clustering = CONTACT_CLUSTERING;
+        // Recycle a contact pair's points only while it drifts less than 1 mm, the contact
+        // prediction distance (rapier's default, 5 mm at this length unit, is most of the
+        // scope's clearance in the folds). Measured on the 1 m Task 3 insertion: 0.2 mm ->
+        // 0.64 ms a step, 1 mm -> 0.28 ms, same penetration (0.47 mm) and progress.
+        ip.normalized_contact_recycle_distance = CONTACT_RECYCLE_M / ip.length_unit;
         // Stiff wall contacts: rapier's defaults (30 Hz / 60 Hz, mass-scaled) let a 10 g link
         // pushed with a few newtons sink by centimetres; 1 kHz keeps it below 0.1 mm.
         ip.contact_softness = SpringCoefficients::new(CONTACT_HZ, 5.0);
