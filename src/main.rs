@@ -69,6 +69,10 @@ enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Scenario for `fbg` (its endoscope, fibre and shape-sensing sections; default: the
+        /// built-in Task 3 scenario with every default).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
     },
     /// Benchmarks (speed is measured here, never asserted in tests).
     Bench {
@@ -220,7 +224,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(if m.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        Command::Validate { what: ValidateWhat::Physics, json } => {
+        Command::Validate { what: ValidateWhat::Physics, json, .. } => {
             let checks = endotwin_sim::validate_physics::run();
             let ok = checks.iter().all(|c| c.pass);
             if json {
@@ -232,8 +236,12 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        Command::Validate { what: ValidateWhat::Fbg, json } => {
-            let report = endotwin::validate_fbg::run(&default_task3())?;
+        Command::Validate { what: ValidateWhat::Fbg, json, scenario } => {
+            let s = match scenario {
+                Some(p) => load(&p)?.0,
+                None => default_task3(),
+            };
+            let report = endotwin::validate_fbg::run(&s)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {

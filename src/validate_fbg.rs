@@ -88,7 +88,10 @@ pub fn run(scenario: &Scenario) -> Result<FbgReport> {
         t_ns += dt_ns;
     }
     let model = elastic_model(scenario);
-    let opts = FbgValidationOptions { seed: scenario.seed, strain_field: StrainField::Cellwise, ..Default::default() };
+    // The first second is left out: the rod settles from its straight initial pose into the
+    // phantom under gravity (an undamped transient the filters need time to follow).
+    let warmup_frames = (scenario.fbg.rate_hz * 1.0).round() as usize;
+    let opts = FbgValidationOptions { seed: scenario.seed, strain_field: StrainField::Cellwise, warmup_frames };
     let twin = validate_fbg(&scenario.fbg, &model, &scenario.shape_sensing, &frames, &opts).context("validating on the twin")?;
     let opts = FbgValidationOptions { strain_field: StrainField::Linear, ..opts };
     let analytic = validate_fbg_analytic(&scenario.fbg, &model, &scenario.shape_sensing, &opts, 4.0).context("validating on analytic shapes")?;
