@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::fbg::FbgShapeSensor;
 use endotwin_controller::shape::ElasticModel;
-use endotwin_controller::{DepthError, DepthEstimator, DepthMap, Method, Navigator};
+use endotwin_controller::{roi, DepthError, DepthEstimator, DepthMap, Method, Navigator};
 use endotwin_hal::{CameraFrame, Stamp};
 use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
 
@@ -182,18 +182,7 @@ pub fn deep_region_iou(est: &DepthMap, truth_m: &[f32], fraction: f64) -> Option
     if est.values.len() != truth_m.len() {
         return None;
     }
-    let deep = |v: &[f32]| -> Option<Vec<bool>> {
-        let mut valid: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
-        if valid.is_empty() {
-            return None;
-        }
-        let k = ((fraction * valid.len() as f64 - 1e-9).ceil() as usize).clamp(1, valid.len());
-        let idx = valid.len() - k;
-        let (_, thr, _) = valid.select_nth_unstable_by(idx, |a, b| a.total_cmp(b));
-        let thr = *thr;
-        Some(v.iter().map(|x| x.is_finite() && *x >= thr).collect())
-    };
-    let (a, b) = (deep(&est.values)?, deep(truth_m)?);
+    let (a, b) = (roi::deep_set(&est.values, fraction)?, roi::deep_set(truth_m, fraction)?);
     let inter = a.iter().zip(&b).filter(|(x, y)| **x && **y).count();
     let union = a.iter().zip(&b).filter(|(x, y)| **x || **y).count();
     (union > 0).then(|| inter as f64 / union as f64)

@@ -91,6 +91,27 @@ pub struct Roi {
     pub threshold: f32,
 }
 
+/// The deep-set threshold of step 1: the k-th largest finite value, k = ceil(fraction x finite
+/// values), with the smallest and largest finite values. `None` when no value is finite.
+pub fn deep_threshold(values: &[f32], fraction: f64) -> Option<(f32, f32, f32)> {
+    let mut valid: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if valid.is_empty() {
+        return None;
+    }
+    let k = ((fraction * valid.len() as f64 - 1e-9).ceil() as usize).clamp(1, valid.len());
+    let (lo, hi) = valid.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let idx = valid.len() - k;
+    let (_, thr, _) = valid.select_nth_unstable_by(idx, |a, b| a.total_cmp(b));
+    Some((*thr, lo, hi))
+}
+
+/// The deep set of step 1 as a row-major mask (all its components), or `None` when no value
+/// is finite.
+pub fn deep_set(values: &[f32], fraction: f64) -> Option<Vec<bool>> {
+    let (thr, _, _) = deep_threshold(values, fraction)?;
+    Some(values.iter().map(|v| v.is_finite() && *v >= thr).collect())
+}
+
 /// Extracts Omega from a depth map. `prev` is the previous feature (pixels), used only to
 /// break ties between equal components. Returns `None` when no lumen is visible (see the
 /// module documentation).
@@ -99,15 +120,7 @@ pub fn extract(depth: &DepthMap, params: &RoiParams, prev: Option<[f64; 2]>) -> 
     if w == 0 || h == 0 || depth.values.len() != w * h {
         return None;
     }
-    let mut valid: Vec<f32> = depth.values.iter().copied().filter(|v| v.is_finite()).collect();
-    if valid.is_empty() {
-        return None;
-    }
-    let k = ((params.deep_fraction * valid.len() as f64 - 1e-9).ceil() as usize).clamp(1, valid.len());
-    let (lo, hi) = valid.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    let idx = valid.len() - k;
-    let (_, thr, _) = valid.select_nth_unstable_by(idx, |a, b| a.total_cmp(b));
-    let threshold = *thr;
+    let (threshold, lo, hi) = deep_threshold(&depth.values, params.deep_fraction)?;
     let range = hi - lo;
     if !(range > 0.0) || ((hi - threshold) as f64) < 0.0 || (((threshold - lo) / range) as f64) < params.min_contrast {
         return None;
