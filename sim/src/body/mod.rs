@@ -380,7 +380,11 @@ impl ScopeBody {
             let w = self.rod.joint_rotation(j);
             let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * p.body_length_m(j - 1));
             let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * p.body_length_m(j));
-            strain.push(RodStrain { s_m: p.joint_s_m(j), kappa: [w.x / l, w.y / l], tau: w.z / l, axial: (b - a).norm() / l });
+            // The rod is inextensible: its axial strain is 0. The distance between the two
+            // bodies' joint anchors (tens of micrometres) is the impulse solver's constraint
+            // error, not a strain of the rod, and must not reach the fibre model: on a spun
+            // fibre an axial strain of 1e-3 reads as 0.3 rad/m of torsion.
+            strain.push(RodStrain { s_m: p.joint_s_m(j), kappa: [w.x / l, w.y / l], tau: w.z / l, axial: 0.0 });
             let m = nalgebra::center(&a, &b);
             joint_points.push([m.x, m.y, m.z]);
         }
