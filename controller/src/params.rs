@@ -91,12 +91,6 @@ pub struct NavigatorParams {
     pub neurons: usize,
     /// mu_c: gain of the velocity law qdot = -mu_c J_c^+ e.
     pub mu_c: f64,
-    /// Phi: MPC horizon. Paper: 20.
-    pub horizon: usize,
-    /// eta_k = eta_scale / 2^k: weights of the image term. Paper: eta_scale = 1.
-    pub eta_scale: f64,
-    /// lambda_k = lambda_scale / 2^(k+1): weights of the energy-flow term. Paper: 1.
-    pub lambda_scale: f64,
     /// The insertion policy (shared by both methods).
     pub insertion: InsertionPolicy,
     /// Law of the `no-planning` method (visual MPC or velocity law).
@@ -126,30 +120,14 @@ pub struct NavigatorParams {
     pub explore_period_s: f64,
     /// Prediction interval dt of the MPC when the step period is unknown (first step), in s.
     pub default_dt_s: f64,
-    /// MPC: energy change per step (J) that costs as much as a unit normalised image error.
-    pub energy_scale_j: f64,
-    /// MPC: weight of tracking the insertion policy's speed (ours).
-    pub insertion_weight: f64,
-    /// MPC: weight of the deflection effort (regulariser).
-    pub effort_weight: f64,
-    /// MPC: weight of the speed change between stages (regulariser).
-    pub smooth_weight: f64,
-    /// MPC: most QPs per step (sequential linearisation).
-    pub sqp_iters: usize,
-    /// MPC: stop the QP sequence when the largest change of normalised speed is below this.
-    pub sqp_tol: f64,
-    /// MPC: interior-point iteration limit per QP.
-    pub solver_max_iter: u32,
-    /// MPC: clarabel's gap and feasibility tolerances.
-    pub solver_tol: f64,
-    /// MPC: whether clarabel equilibrates the problem data.
-    pub solver_equilibrate: bool,
     /// Shape grid cell length for the shape predictor, in m.
     pub shape_cell_m: f64,
     /// Kalman process variance per shape prediction, in (1/m)^2.
     pub shape_process_var: f64,
     /// Kalman measurement variance of the FBG curvature, in (1/m)^2.
     pub shape_measurement_var: f64,
+    /// The MPC (horizon Phi, weights eta_k and lambda_k, our regularisers, solver settings).
+    pub mpc: crate::mpc::MpcParams,
     /// Region-of-interest extraction.
     pub roi: crate::roi::RoiParams,
 }
@@ -163,9 +141,6 @@ impl Default for NavigatorParams {
             gamma_w_inv: 1.0,
             neurons: 9,
             mu_c: 1.0,
-            horizon: 20,
-            eta_scale: 1.0,
-            lambda_scale: 1.0,
             insertion: InsertionPolicy::default(),
             vision_law: VisionLaw::Mpc,
             initial_jacobian: None,
@@ -177,18 +152,10 @@ impl Default for NavigatorParams {
             explore_amplitude: 0.3,
             explore_period_s: 2.0,
             default_dt_s: 1.0 / 30.0,
-            energy_scale_j: 1e-3,
-            insertion_weight: 0.05,
-            effort_weight: 0.02,
-            smooth_weight: 1e-3,
-            sqp_iters: 1,
-            sqp_tol: 1e-3,
-            solver_max_iter: 60,
-            solver_tol: 1e-6,
-            solver_equilibrate: true,
             shape_cell_m: 0.01,
             shape_process_var: 1e-2,
             shape_measurement_var: 0.25,
+            mpc: crate::mpc::MpcParams::default(),
             roi: crate::roi::RoiParams::default(),
         }
     }
@@ -197,20 +164,7 @@ impl Default for NavigatorParams {
 impl NavigatorParams {
     /// The MPC's parameters.
     pub fn mpc(&self) -> crate::mpc::MpcParams {
-        crate::mpc::MpcParams {
-            horizon: self.horizon,
-            eta_scale: self.eta_scale,
-            lambda_scale: self.lambda_scale,
-            energy_scale_j: self.energy_scale_j,
-            insertion_weight: self.insertion_weight,
-            effort_weight: self.effort_weight,
-            smooth_weight: self.smooth_weight,
-            sqp_iters: self.sqp_iters,
-            sqp_tol: self.sqp_tol,
-            solver_max_iter: self.solver_max_iter,
-            solver_tol: self.solver_tol,
-            solver_equilibrate: self.solver_equilibrate,
-        }
+        self.mpc.clone()
     }
 
     /// The adaptation gains (eq. adaptive).
@@ -220,12 +174,12 @@ impl NavigatorParams {
 
     /// eta_k = eta_scale / 2^k (paper section IV.A).
     pub fn eta(&self, k: usize) -> f64 {
-        self.eta_scale / 2f64.powi(k as i32)
+        self.mpc.eta(k)
     }
 
     /// lambda_k = lambda_scale / 2^(k+1) (paper section IV.A).
     pub fn lambda(&self, k: usize) -> f64 {
-        self.lambda_scale / 2f64.powi(k as i32 + 1)
+        self.mpc.lambda(k)
     }
 
     /// Checks ranges; the message names the field.
@@ -240,21 +194,21 @@ impl NavigatorParams {
         pos("pinv_sigma_min", self.pinv_sigma_min)?;
         pos("explore_period_s", self.explore_period_s)?;
         pos("default_dt_s", self.default_dt_s)?;
-        pos("energy_scale_j", self.energy_scale_j)?;
+        pos("mpc.energy_scale_j", self.mpc.energy_scale_j)?;
         pos("shape_cell_m", self.shape_cell_m)?;
-        pos("solver_tol", self.solver_tol)?;
+        pos("mpc.solver_tol", self.mpc.solver_tol)?;
         pos("shape_process_var", self.shape_process_var)?;
         pos("shape_measurement_var", self.shape_measurement_var)?;
         let nonneg = |name: &str, v: f64| if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(format!("controller.{name} must be non-negative and finite, got {v}")) };
         nonneg("weight_leak", self.weight_leak)?;
         nonneg("explore_sigma", self.explore_sigma)?;
         nonneg("explore_amplitude", self.explore_amplitude)?;
-        nonneg("insertion_weight", self.insertion_weight)?;
-        nonneg("effort_weight", self.effort_weight)?;
-        nonneg("smooth_weight", self.smooth_weight)?;
-        nonneg("sqp_tol", self.sqp_tol)?;
-        if self.sqp_iters == 0 || self.solver_max_iter == 0 {
-            return Err("controller.sqp_iters and controller.solver_max_iter must be at least 1".into());
+        nonneg("mpc.insertion_weight", self.mpc.insertion_weight)?;
+        nonneg("mpc.effort_weight", self.mpc.effort_weight)?;
+        nonneg("mpc.smooth_weight", self.mpc.smooth_weight)?;
+        nonneg("mpc.sqp_tol", self.mpc.sqp_tol)?;
+        if self.mpc.sqp_iters == 0 || self.mpc.solver_max_iter == 0 {
+            return Err("controller.mpc.sqp_iters and controller.mpc.solver_max_iter must be at least 1".into());
         }
         if let Some(j) = &self.initial_jacobian {
             if !j.iter().flatten().all(|v| v.is_finite()) {
@@ -264,11 +218,11 @@ impl NavigatorParams {
         if self.neurons == 0 {
             return Err("controller.neurons must be at least 1".into());
         }
-        if self.horizon == 0 {
-            return Err("controller.horizon must be at least 1".into());
+        if self.mpc.horizon == 0 {
+            return Err("controller.mpc.horizon must be at least 1".into());
         }
-        if !(self.eta_scale >= 0.0 && self.lambda_scale >= 0.0) {
-            return Err("controller.eta_scale and controller.lambda_scale must be non-negative".into());
+        if !(self.mpc.eta_scale >= 0.0 && self.mpc.lambda_scale >= 0.0) {
+            return Err("controller.mpc.eta_scale and controller.mpc.lambda_scale must be non-negative".into());
         }
         let p = &self.insertion;
         if !(p.max_speed_m_s >= 0.0 && p.max_speed_m_s.is_finite()) {
@@ -292,7 +246,7 @@ mod tests {
         assert_eq!(p.eta(3), 0.125);
         assert_eq!(p.lambda(0), 0.5);
         assert_eq!(p.lambda(2), 0.125);
-        assert_eq!(p.horizon, 20);
+        assert_eq!(p.mpc.horizon, 20);
         assert_eq!(p.neurons, 9);
         assert!(p.validate().is_ok());
     }

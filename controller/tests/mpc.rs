@@ -224,7 +224,7 @@ fn navigator_reports_energies_and_shape_flow() {
 
 #[test]
 fn solver_failure_falls_back_to_the_velocity_law() {
-    let mut nav = shape_navigator(Method::Planning, |p| p.solver_max_iter = 1);
+    let mut nav = shape_navigator(Method::Planning, |p| p.mpc.solver_max_iter = 1);
     let plant = Plant::new([0.3, -0.2], [0.0, 0.0, 0.2]);
     let obs: FeatureObservation = plant.observe();
     let s = nav.step_feature(Stamp::new(0, 0), &plant.motors(), Some(obs), None);
