@@ -9,12 +9,17 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`emulate`]: the twin behind the devices' real protocols (`endotwin emulate`).
+//! * [`robot`], [`robot_config`]: the physical robot's session (`endotwin robot`).
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod emulate;
 pub mod metrics;
+pub mod robot;
+pub mod robot_config;
 pub mod runner;
 pub mod scenario;
 pub mod twin_run;

@@ -34,6 +34,8 @@ enum DepthArg {
     Vden,
     /// The renderer's true depth (sim-only; named `oracle` in every output).
     Oracle,
+    /// Depth from the tip light's inverse-square shading (classical; valid on the robot).
+    Shading,
 }
 
 #[derive(Subcommand)]
@@ -103,6 +105,51 @@ enum Command {
     /// Phantom tools.
     #[command(subcommand)]
     Phantom(PhantomCmd),
+    /// Expose the twin through the devices' real protocols (Hyperion TCP, Dynamixel on a
+    /// pseudo-terminal, MJPEG over HTTP) on the wall clock; prints the addresses for robot.toml.
+    Emulate {
+        /// The scenario file.
+        scenario: PathBuf,
+        /// Override the scenario's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Also write the addresses here (JSON, or TOML when the name ends in .toml).
+        #[arg(long)]
+        addresses: Option<PathBuf>,
+        /// Output folder: robot.toml, fbg-calibration.json, addresses.json, and on exit
+        /// truth.json and truth.csv (the twin's ground truth).
+        #[arg(long, default_value = "out/emulate")]
+        out: PathBuf,
+        /// Stop after this many wall-clock seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Stop when this file appears.
+        #[arg(long)]
+        stop_file: Option<PathBuf>,
+        /// World seconds per wall-clock second (1 = real time; lower on a slow machine, and
+        /// set the robot's clock.time_scale to match).
+        #[arg(long, default_value_t = 1.0)]
+        time_scale: f64,
+        /// Hyperion command port (stream = port + 1); 0 = ephemeral.
+        #[arg(long, default_value_t = 0)]
+        hyperion_port: u16,
+        /// MJPEG HTTP port; 0 = ephemeral.
+        #[arg(long, default_value_t = 0)]
+        mjpeg_port: u16,
+    },
+    /// Run the navigator on the physical robot (or on `endotwin emulate`) from a robot.toml;
+    /// writes trace.csv and metrics.json (no truth) to --out.
+    Robot {
+        /// The robot configuration (see config/robot.example.toml).
+        #[arg(long)]
+        config: PathBuf,
+        /// Output folder for trace.csv and metrics.json.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the metrics as JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -202,6 +249,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 depth: depth.map(|d| match d {
                     DepthArg::Vden => DepthSource::Vden,
                     DepthArg::Oracle => DepthSource::Oracle,
+                    DepthArg::Shading => DepthSource::Shading,
                 }),
                 out: out.clone(),
             };
@@ -272,6 +320,31 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             let summary = endotwin_sim::dataset::export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Emulate { scenario, seed, addresses, out, duration, stop_file, time_scale, hyperion_port, mjpeg_port } => {
+            let (s, base) = load(&scenario)?;
+            let opts = endotwin::emulate::EmulateOptions { seed, addresses, out, duration_s: duration, stop_file, time_scale, hyperion_port, mjpeg_port, ..Default::default() };
+            let m = endotwin::emulate::run(&s, &base, &opts)?;
+            println!("emulator stopped ({}): world {:.1} s, progress {:.3} m (from {:.3}), max lag {:.0} ms", m.stop_reason, m.world_time_s, m.progress_m, m.start_progress_m, m.max_lag_ms);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Robot { config, out, json } => {
+            let cfg = endotwin::robot_config::RobotConfig::load(&config)?;
+            let base = Scenario::base_dir(&config);
+            let r = endotwin::robot::run(&cfg, &base, endotwin::robot::RobotOptions { out: out.clone(), ..Default::default() })?;
+            let m = &r.metrics;
+            if json {
+                println!("{}", serde_json::to_string_pretty(m)?);
+            } else {
+                println!("{} [{} | depth {}]: {}", m.name, m.method, m.depth_source, if m.success { "SUCCESS" } else { "FAILED" });
+                println!("  reason            {}", m.reason);
+                println!("  time              {:.1} s control time, {} steps, insertion q3 {:.4} m", m.t_in_s, m.steps, m.encoder_insertion_m);
+                println!("  ||e||             {:.2} +- {:.2} px", m.e_px.mean, m.e_px.std);
+                println!("  FBG energy        mean {:.4} J, max {:.4} J", m.fbg_energy_j.mean, m.fbg_energy_j.max);
+                println!("  clock             {} overruns (max {:.1} ms late, {} slips), time scale {}", m.clock.overruns, m.clock.max_late_ms, m.clock.slips, m.time_scale);
+                println!("  devices           {} frames, {} FBG samples; errors ridden through: camera {}, fbg {}, motor retries {}", m.camera_frames, m.fbg_samples, m.camera_errors, m.fbg_errors, m.motor_retries);
+            }
+            Ok(if m.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {
             let (s, base) = load(&scenario)?;

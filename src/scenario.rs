@@ -24,13 +24,16 @@ pub enum DepthSource {
     Vden,
     /// The renderer's true depth (sim-only, for fast tests). Named `oracle` in every output.
     Oracle,
+    /// Depth from the tip light's inverse-square shading (classical; valid on the robot):
+    /// `endotwin_controller::shading_depth`.
+    Shading,
 }
 
 /// Depth estimation settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DepthConfig {
-    /// `vden` or `oracle`.
+    /// `vden`, `shading` or `oracle`.
     pub source: DepthSource,
     /// Path of the ONNX model (relative to the repository root or absolute).
     pub model: PathBuf,
@@ -521,7 +524,7 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "shape_sensing.integration_substeps" => "Frame integration sub-steps per node interval.",
         "shape_sensing.nominal_dt_s" => "Time step assumed when stamps do not advance, s.",
         "depth" => "Depth source for the controller.",
-        "depth.source" => "vden (network) or oracle (renderer truth, sim-only; named oracle in outputs).",
+        "depth.source" => "vden (network), shading (inverse-square light falloff, classical; robot-ready) or oracle (renderer truth, sim-only; named oracle in outputs).",
         "depth.model" => "ONNX model path.",
         "depth.threads" => "ONNX Runtime threads.",
         _ => return None,

@@ -111,6 +111,9 @@ pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
             twin.set_depth_tap(tap.clone());
             Box::new(OracleDepth { tap })
         }
+        DepthSource::Shading => Box::new(
+            endotwin_controller::shading_depth::ShadingDepth::new(Default::default()).context("building the shading depth estimator")?,
+        ),
         DepthSource::Vden => anyhow::bail!(
             "depth.source = \"vden\": the VDEN model is not shipped yet (assets/vden-small.onnx); use --depth oracle"
         ),
@@ -317,6 +320,7 @@ fn nav_depth_name(s: &Scenario) -> String {
     match s.depth.source {
         DepthSource::Oracle => "oracle".into(),
         DepthSource::Vden => "vden".into(),
+        DepthSource::Shading => "shading".into(),
     }
 }
 

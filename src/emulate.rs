@@ -1,0 +1,569 @@
+//! `endotwin emulate`: the twin exposed through the devices' real protocols, on the wall clock.
+//!
+//! * a Hyperion-protocol server on loopback (command port and peak streaming port) streaming
+//!   the simulated FBG peaks ([`PeakSource`] over the twin's `FbgInterrogator`);
+//! * a Dynamixel Protocol 2.0 bus of three X-series servos on a pseudo-terminal, moving the
+//!   simulated motors ([`ServoBackend`] over the twin's `Motors`);
+//! * an MJPEG-over-HTTP server with the simulated camera ([`FrameSource`]).
+//!
+//! The twin runs on this thread (it is not `Send`), advanced in chunks of a few physics steps
+//! towards `time_scale x` the wall-clock time since start, and paced by sleeping when ahead.
+//! When it cannot keep up, the lag is measured and reported (`max_lag_ms`, `behind_s`): lower
+//! `--time-scale` (and the robot's `clock.time_scale`) on a slow machine.
+//!
+//! **The fibre's wavelength plan.** The twin's fibre inscribes every grating at the same base
+//! wavelength (an OFDR-style array); a Hyperion is a WDM interrogator that tells gratings on
+//! one channel apart only by wavelength. The emulated fibre is therefore the same fibre
+//! inscribed at distinct wavelengths: grating `j` at `base + j x window`. Each reported peak is
+//! `lambda_twin x lambda0'_j / lambda0`, so every relative shift `dlambda / lambda0`, hence
+//! every strain, is exactly the twin's; the calibration sheet written beside the addresses
+//! (`fbg-calibration.json`) carries the new base wavelengths. With 100 gratings per core and a
+//! 4 nm window the plan spans 400 nm, more than a physical instrument's scan range; the
+//! protocol does not care. (Approximation, stated.)
+//!
+//! Outputs in `--out`: `addresses.json` (or `--addresses`), `robot.toml` (a complete robot
+//! configuration for these devices, without `[goal]`), `fbg-calibration.json`, and on exit
+//! `truth.json` (the twin's ground truth over the session) and `truth.csv` (per frame).
+
+use std::fs;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use endotwin_hal::drivers::dynamixel::{open_pty, Units};
+use endotwin_hal::drivers::hyperion::PeakFrame;
+use endotwin_hal::emulator::dynamixel_device::{DynamixelDevice, ServoBackend, ServoReading};
+use endotwin_hal::emulator::hyperion_server::{HyperionServer, HyperionServerOptions, PeakSource};
+use endotwin_hal::emulator::mjpeg_server::{FrameSource, MjpegServer, MjpegServerOptions};
+use endotwin_hal::{Camera, CameraFrame, CameraIntrinsics, FbgCalibration, FbgInterrogator, MotorCommand, Motors, Stamp};
+use endotwin_sim::twin::Twin;
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::Stat;
+use crate::robot_config::{
+    CameraConfigRobot, CameraKind, ClockConfig, FbgConfig, FbgMode, MotorsConfig, RobotConfig, RobotDepth, RobotGoal, RobotSafety,
+};
+use crate::scenario::Scenario;
+
+/// Servo IDs of q1, q2, q3 on the emulated bus.
+pub const SERVO_IDS: [u8; 3] = [1, 2, 3];
+/// Present-position ticks of the emulated servos at q = 0 (mid-range, as after assembly).
+pub const ZERO_TICKS: [i32; 3] = [2048, 2048, 0];
+
+/// Options of `endotwin emulate`.
+#[derive(Debug, Clone)]
+pub struct EmulateOptions {
+    /// Override the scenario's seed.
+    pub seed: Option<u64>,
+    /// Where to write the addresses (JSON; TOML if the name ends in `.toml`).
+    pub addresses: Option<PathBuf>,
+    /// Output folder (robot.toml, fbg-calibration.json, truth.json, truth.csv).
+    pub out: PathBuf,
+    /// Stop after this many wall-clock seconds.
+    pub duration_s: Option<f64>,
+    /// Stop when this file appears.
+    pub stop_file: Option<PathBuf>,
+    /// World seconds per wall-clock second (1 = real time).
+    pub time_scale: f64,
+    /// Hyperion command port (the stream port is the next one); 0 = ephemeral.
+    pub hyperion_port: u16,
+    /// MJPEG port; 0 = ephemeral.
+    pub mjpeg_port: u16,
+    /// Wavelength window per grating in the emulated fibre's WDM plan, in nm.
+    pub grating_window_nm: f64,
+    /// JPEG quality of the camera stream.
+    pub jpeg_quality: u8,
+}
+
+impl Default for EmulateOptions {
+    fn default() -> Self {
+        Self {
+            seed: None,
+            addresses: None,
+            out: PathBuf::from("out/emulate"),
+            duration_s: None,
+            stop_file: None,
+            time_scale: 1.0,
+            hyperion_port: 0,
+            mjpeg_port: 0,
+            grating_window_nm: 4.0,
+            jpeg_quality: 95,
+        }
+    }
+}
+
+/// What `--addresses` contains: everything a robot configuration needs to reach the devices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Addresses {
+    /// Hyperion command port, `host:port`.
+    pub hyperion_command: String,
+    /// Hyperion streaming port, `host:port`.
+    pub hyperion_stream: String,
+    /// The Dynamixel bus's pseudo-terminal.
+    pub dynamixel_port: PathBuf,
+    /// Servo IDs of q1, q2, q3.
+    pub dynamixel_ids: [u8; 3],
+    /// Present-position ticks at q = 0.
+    pub zero_ticks: [i32; 3],
+    /// Insertion wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// The camera's MJPEG URL.
+    pub mjpeg_url: String,
+    /// The camera's intrinsics.
+    pub camera_intrinsics: CameraIntrinsics,
+    /// The fibre calibration sheet.
+    pub fbg_calibration: PathBuf,
+    /// A complete robot configuration for these devices (without `[goal]`).
+    pub robot_toml: PathBuf,
+    /// World seconds per wall-clock second.
+    pub time_scale: f64,
+    /// The emulator's process id.
+    pub pid: u32,
+}
+
+/// The twin's ground truth over the session, written on exit (`truth.json`).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TruthMetrics {
+    /// Scenario name.
+    pub scenario: String,
+    /// Seed.
+    pub seed: u64,
+    /// World seconds per wall-clock second.
+    pub time_scale: f64,
+    /// Why the emulator stopped.
+    pub stop_reason: String,
+    /// World time at the end, s.
+    pub world_time_s: f64,
+    /// Wall-clock time, s.
+    pub wall_time_s: f64,
+    /// World time from the first to the last frame with a motion command (the session), s.
+    pub session_s: f64,
+    /// Final progress along the centreline, m.
+    pub progress_m: f64,
+    /// Progress at the start, m.
+    pub start_progress_m: f64,
+    /// Final true insertion, m.
+    pub insertion_m: f64,
+    /// Final motor q3 (wheel travel), m.
+    pub q3_m: f64,
+    /// Tip path length over the session, mm.
+    pub l_et_mm: f64,
+    /// Largest wall contact force per frame, N (over the session).
+    pub contact_force_n: Stat,
+    /// Largest penetration over the session, mm.
+    pub max_penetration_mm: f64,
+    /// True bending energy, J (over the session).
+    pub bending_energy_j: Stat,
+    /// True torsion energy, J (over the session).
+    pub torsion_energy_j: Stat,
+    /// Largest lag of the world behind the wall clock (scaled), ms of world time.
+    pub max_lag_ms: f64,
+    /// World seconds spent more than two camera periods behind the wall clock.
+    pub behind_s: f64,
+    /// Frames rendered.
+    pub frames: u64,
+    /// FBG acquisitions published.
+    pub fbg_samples: u64,
+    /// Goal-velocity writes received from the bus.
+    pub motor_commands: u64,
+}
+
+#[derive(Debug, Default)]
+struct MotorShared {
+    ticks: [i32; 3],
+    vel_units: [i32; 3],
+    goal_units: [i32; 3],
+    torque: [bool; 3],
+    commands: u64,
+}
+
+struct ServoLink(Arc<Mutex<MotorShared>>);
+
+fn axis(id: u8) -> Option<usize> {
+    SERVO_IDS.iter().position(|&i| i == id)
+}
+
+impl ServoBackend for ServoLink {
+    fn reading(&mut self, id: u8) -> ServoReading {
+        let (Some(k), Ok(m)) = (axis(id), self.0.lock()) else { return ServoReading::default() };
+        ServoReading { position_ticks: m.ticks[k], velocity_units: m.vel_units[k], hardware_error: 0 }
+    }
+    fn set_goal_velocity(&mut self, id: u8, units: i32) {
+        if let (Some(k), Ok(mut m)) = (axis(id), self.0.lock()) {
+            m.goal_units[k] = units;
+            m.commands += 1;
+        }
+    }
+    fn set_torque(&mut self, id: u8, enabled: bool) {
+        if let (Some(k), Ok(mut m)) = (axis(id), self.0.lock()) {
+            m.torque[k] = enabled;
+        }
+    }
+}
+
+struct PeakLink {
+    newest: Arc<Mutex<Option<PeakFrame>>>,
+    channels: u32,
+    max_peaks: u32,
+}
+
+impl PeakSource for PeakLink {
+    fn channel_count(&self) -> u32 {
+        self.channels
+    }
+    fn peaks(&mut self) -> Option<PeakFrame> {
+        self.newest.lock().ok().and_then(|g| g.clone())
+    }
+    fn max_peaks_per_channel(&self) -> u32 {
+        self.max_peaks
+    }
+}
+
+struct FrameLink(Arc<Mutex<Option<CameraFrame>>>);
+
+impl FrameSource for FrameLink {
+    fn next_frame(&mut self) -> Option<CameraFrame> {
+        self.0.lock().ok().and_then(|mut g| g.take())
+    }
+}
+
+/// The WDM wavelength plan of the emulated fibre (see the module documentation): the twin's
+/// calibration with grating `j` at `base + j x window` on every core.
+pub fn wdm_calibration(twin_cal: &FbgCalibration, window_nm: f64) -> FbgCalibration {
+    let mut cal = twin_cal.clone();
+    let nc = cal.n_cores();
+    let base = twin_cal.base_wavelength_nm.iter().copied().fold(f64::INFINITY, f64::min);
+    for j in 0..cal.n_gratings() {
+        for c in 0..nc {
+            cal.base_wavelength_nm[j * nc + c] = base + window_nm * j as f64;
+        }
+    }
+    cal
+}
+
+/// One FBG sample as the instrument reports it: channel `c + 1` = core `c`, peaks of the
+/// gratings found, each scaled onto the WDM plan.
+pub fn peak_frame(s: &endotwin_hal::FbgSample, twin_cal: &FbgCalibration, wdm: &FbgCalibration) -> PeakFrame {
+    let nc = s.n_cores;
+    let channels = (0..nc)
+        .map(|c| {
+            (0..s.n_gratings)
+                .filter(|&j| s.usable(j, c))
+                .map(|j| {
+                    let i = j * nc + c;
+                    s.wavelength_nm[i] * wdm.base_wavelength_nm[i] / twin_cal.base_wavelength_nm[i]
+                })
+                .collect()
+        })
+        .collect();
+    PeakFrame {
+        version: endotwin_hal::drivers::hyperion::PEAKS_VERSION,
+        serial_number: s.stamp.seq,
+        timestamp_s: (s.stamp.t_ns / Stamp::NS_PER_S) as u32,
+        timestamp_ns: (s.stamp.t_ns % Stamp::NS_PER_S) as u32,
+        channels,
+    }
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        fs::create_dir_all(p).with_context(|| format!("creating {}", p.display()))?;
+    }
+    let tmp = path.with_extension("tmp~");
+    fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+fn absolute(p: &Path) -> PathBuf {
+    std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// A robot configuration for the emulated devices, with the scenario's controller, limits,
+/// filter and elastic model, and the shading depth source.
+pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
+    let m = crate::twin_run::elastic_model(s);
+    RobotConfig {
+        name: format!("{}-emulated", s.name),
+        clock: ClockConfig { rate_hz: s.camera.fps, time_scale: a.time_scale, ..Default::default() },
+        goal: RobotGoal::default(),
+        safety: RobotSafety { max_elastic_energy_j: s.safety.max_elastic_energy_j, stop_insertion_energy_j: 0.8 * s.safety.max_elastic_energy_j, lost_lumen_timeout_s: s.safety.lost_lumen_timeout_s, lost_lumen_stop_insertion_s: s.safety.lost_lumen_timeout_s.min(2.0), max_insertion_speed_m_s: s.motors.velocity_max[2], ..Default::default() },
+        motors: MotorsConfig {
+            port: a.dynamixel_port.clone(),
+            baud: 57600,
+            ids: a.dynamixel_ids,
+            wheel_radius_m: a.wheel_radius_m,
+            zero_ticks: Some(a.zero_ticks),
+            timeout_s: 0.05,
+            max_velocity_units: 1023,
+            limits: s.motors.clone(),
+        },
+        fbg: FbgConfig { mode: FbgMode::Stream, command: a.hyperion_command.clone(), stream: a.hyperion_stream.clone(), calibration: a.fbg_calibration.clone(), timeout_s: 0.5 },
+        camera: CameraConfigRobot { kind: CameraKind::Mjpeg, url: Some(a.mjpeg_url.clone()), device: None, fourcc: "MJPG".into(), timeout_s: 1.0, intrinsics: a.camera_intrinsics.clone() },
+        endoscope: m,
+        depth: RobotDepth::default(),
+        controller: s.controller.clone(),
+        shape_sensing: s.shape_sensing.clone(),
+    }
+}
+
+/// Installs SIGINT and SIGTERM handlers that set the returned flag.
+pub fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, flag.clone()).context("installing the signal handler")?;
+    }
+    Ok(flag)
+}
+
+struct TruthRow {
+    t_ns: u64,
+    active: bool,
+    q: [f64; 3],
+    tip: [f64; 3],
+    progress_m: f64,
+    insertion_m: f64,
+    fmax: f64,
+    pen_m: f64,
+    bending_j: f64,
+    torsion_j: f64,
+}
+
+/// Runs the emulator until a stop; returns the ground-truth metrics (also written to
+/// `out/truth.json`).
+pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Result<TruthMetrics> {
+    if !(opts.time_scale.is_finite() && opts.time_scale > 0.0 && opts.time_scale <= 1.0) {
+        anyhow::bail!("--time-scale must be in (0, 1], got {}", opts.time_scale);
+    }
+    if !(opts.grating_window_nm.is_finite() && opts.grating_window_nm > 0.0) {
+        anyhow::bail!("--grating-window-nm must be positive, got {}", opts.grating_window_nm);
+    }
+    let mut s = scenario.clone();
+    if let Some(seed) = opts.seed {
+        s.seed = seed;
+    }
+    let stop = stop_flag()?;
+    let mut twin = Twin::new(&crate::twin_run::twin_config(&s), base_dir).context("building the twin")?;
+    let twin_cal = twin.fbg_calibration().clone();
+    let wdm = wdm_calibration(&twin_cal, opts.grating_window_nm);
+    let units = Units { wheel_radius_m: s.wheels.radius_m, zero_ticks: ZERO_TICKS };
+    fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    let out = absolute(&opts.out);
+
+    // The devices.
+    let motors = Arc::new(Mutex::new(MotorShared::default()));
+    let peaks = Arc::new(Mutex::new(None));
+    let frames = Arc::new(Mutex::new(None));
+    let lo = |port| SocketAddr::from(([127, 0, 0, 1], port));
+    let hyperion_stream_addr = if opts.hyperion_port == 0 { lo(0) } else { lo(opts.hyperion_port.wrapping_add(1)) };
+    let hyperion = HyperionServer::bind_pair(
+        lo(opts.hyperion_port),
+        hyperion_stream_addr,
+        PeakLink { newest: peaks.clone(), channels: wdm.n_cores() as u32, max_peaks: wdm.n_gratings() as u32 },
+        HyperionServerOptions { scan_speed_hz: s.fbg.rate_hz.round() as u32, ..Default::default() },
+    )
+    .context("binding the Hyperion server")?;
+    let mjpeg = MjpegServer::bind(lo(opts.mjpeg_port), FrameLink(frames.clone()), MjpegServerOptions { quality: opts.jpeg_quality, ..Default::default() })
+        .context("binding the MJPEG server")?;
+    let (mut master, pty) = open_pty().context("opening a pseudo-terminal for the Dynamixel bus")?;
+    let bus_stop = Arc::new(AtomicBool::new(false));
+    let bus_thread = {
+        let (motors, bus_stop) = (motors.clone(), bus_stop.clone());
+        std::thread::Builder::new().name("dynamixel-bus".into()).spawn(move || {
+            let mut dev = DynamixelDevice::new(&SERVO_IDS, ServoLink(motors));
+            while !bus_stop.load(Ordering::SeqCst) {
+                if let Err(e) = dev.serve(&mut master, &bus_stop) {
+                    tracing::warn!("dynamixel bus: {e}; serving again");
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        })?
+    };
+
+    // The addresses, the calibration sheet and a robot.toml.
+    let cal_path = out.join("fbg-calibration.json");
+    write_atomic(&cal_path, &serde_json::to_string_pretty(&wdm)?)?;
+    let robot_toml = out.join("robot.toml");
+    let a = Addresses {
+        hyperion_command: hyperion.command_addr().to_string(),
+        hyperion_stream: hyperion.stream_addr().to_string(),
+        dynamixel_port: pty.clone(),
+        dynamixel_ids: SERVO_IDS,
+        zero_ticks: ZERO_TICKS,
+        wheel_radius_m: s.wheels.radius_m,
+        mjpeg_url: format!("http://{}/stream", mjpeg.addr()),
+        camera_intrinsics: twin.intrinsics(),
+        fbg_calibration: cal_path.clone(),
+        robot_toml: robot_toml.clone(),
+        time_scale: opts.time_scale,
+        pid: std::process::id(),
+    };
+    let rc = robot_config_for(&s, &a);
+    let rc_text = toml::to_string(&rc).context("writing robot.toml")?;
+    write_atomic(&robot_toml, &format!("# robot.toml for `endotwin emulate` of scenario `{}` (add a [goal] table).\n{rc_text}", s.name))?;
+    let addresses_path = opts.addresses.clone().unwrap_or_else(|| out.join("addresses.json"));
+    let addr_text = if addresses_path.extension().is_some_and(|e| e == "toml") { toml::to_string(&a)? } else { serde_json::to_string_pretty(&a)? };
+    write_atomic(&addresses_path, &addr_text)?;
+    println!("endotwin emulate: scenario `{}` (seed {}), world at {} x wall-clock time", s.name, s.seed, opts.time_scale);
+    println!("  [fbg]     command = \"{}\"  stream = \"{}\"  calibration = \"{}\"", a.hyperion_command, a.hyperion_stream, cal_path.display());
+    println!("  [motors]  port = \"{}\"  ids = {:?}  zero_ticks = {:?}  wheel_radius_m = {}", pty.display(), SERVO_IDS, ZERO_TICKS, a.wheel_radius_m);
+    println!("  [camera]  kind = \"mjpeg\"  url = \"{}\"", a.mjpeg_url);
+    println!("  [clock]   time_scale = {}", opts.time_scale);
+    println!("  complete robot configuration: {}  (addresses: {})", robot_toml.display(), addresses_path.display());
+    println!("  stop with Ctrl-C{}", opts.stop_file.as_ref().map(|f| format!(" or by creating {}", f.display())).unwrap_or_default());
+    let _ = std::io::stdout().flush();
+
+    // The world loop.
+    let dt_ns = Stamp::ns_from_seconds(s.physics.dt_s).max(1);
+    let chunk_ns = 2 * dt_ns;
+    let frame_period_ns = s.control_period_ns();
+    let mut next_frame_ns = 0u64;
+    let t0 = Instant::now();
+    let mut rows: Vec<TruthRow> = Vec::new();
+    let mut m = TruthMetrics { scenario: s.name.clone(), seed: s.seed, time_scale: opts.time_scale, ..Default::default() };
+    let start_truth = twin.truth();
+    m.start_progress_m = start_truth.progress_m;
+    let mut active_since_frame = false;
+    let mut last_command = [0.0; 3];
+    let stop_reason = loop {
+        if stop.load(Ordering::SeqCst) {
+            break "signal".to_string();
+        }
+        if let Some(f) = &opts.stop_file {
+            if f.exists() {
+                break format!("stop file {}", f.display());
+            }
+        }
+        let wall = t0.elapsed();
+        if opts.duration_s.is_some_and(|d| wall.as_secs_f64() >= d) {
+            break "duration".to_string();
+        }
+        let target_ns = (wall.as_nanos() as f64 * opts.time_scale) as u64;
+        let now_ns = twin.time_ns();
+        if target_ns < now_ns + dt_ns {
+            let ahead = (now_ns + dt_ns - target_ns) as f64 / opts.time_scale;
+            std::thread::sleep(Duration::from_nanos((ahead as u64).clamp(100_000, 2_000_000)));
+            continue;
+        }
+        // Commands from the bus (velocity mode; torque off = no drive).
+        let (goal, torque) = match motors.lock() {
+            Ok(g) => (g.goal_units, g.torque),
+            Err(_) => anyhow::bail!("the Dynamixel bus thread panicked"),
+        };
+        let mut v = [0.0; 3];
+        for k in 0..3 {
+            v[k] = if torque[k] { units.velocity(k, goal[k]) } else { 0.0 };
+        }
+        if v != last_command {
+            last_command = v;
+        }
+        if v.iter().any(|x| *x != 0.0) {
+            active_since_frame = true;
+        }
+        Motors::command(&mut twin, &MotorCommand { stamp: Stamp::new(now_ns, 0), velocity: v }).map_err(|e| anyhow::anyhow!("{e}"))?;
+        twin.advance_to(target_ns.min(now_ns + chunk_ns));
+        let t_ns = twin.time_ns();
+        // FBG: the newest acquisition is what the instrument streams next.
+        let mut newest = None;
+        while let Some(sample) = FbgInterrogator::read(&mut twin, Stamp::new(t_ns, 0)).map_err(|e| anyhow::anyhow!("{e}"))? {
+            newest = Some(sample);
+            m.fbg_samples += 1;
+        }
+        if let Some(sample) = newest {
+            if let Ok(mut g) = peaks.lock() {
+                *g = Some(peak_frame(&sample, &twin_cal, &wdm));
+            }
+        }
+        // Motors: present position and velocity.
+        let st = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Ok(mut g) = motors.lock() {
+            for k in 0..3 {
+                g.ticks[k] = units.position_ticks(k, st.position[k]).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+                g.vel_units[k] = units.velocity_units(k, st.velocity[k]).round().clamp(-1e9, 1e9) as i32;
+            }
+            m.motor_commands = g.commands;
+        }
+        // Camera: one exposure per period.
+        if t_ns >= next_frame_ns {
+            let stamp = Stamp::new(t_ns, m.frames);
+            next_frame_ns += frame_period_ns * ((t_ns - next_frame_ns) / frame_period_ns + 1);
+            if let Some(f) = Camera::grab(&mut twin, stamp).map_err(|e| anyhow::anyhow!("{e}"))? {
+                m.frames += 1;
+                if let Ok(mut g) = frames.lock() {
+                    *g = Some(f);
+                }
+            }
+            let tr = twin.truth();
+            let tip = tr.camera.translation.vector;
+            rows.push(TruthRow {
+                t_ns,
+                active: std::mem::take(&mut active_since_frame),
+                q: st.position,
+                tip: [tip[0], tip[1], tip[2]],
+                progress_m: tr.progress_m,
+                insertion_m: tr.insertion_m,
+                fmax: tr.contacts.iter().map(|c| c.normal_force_n).fold(0.0, f64::max),
+                pen_m: tr.max_penetration_m,
+                bending_j: tr.bending_energy_j,
+                torsion_j: tr.torsion_energy_j,
+            });
+        }
+        let lag_ns = (t0.elapsed().as_nanos() as f64 * opts.time_scale) as u64;
+        let lag = lag_ns.saturating_sub(twin.time_ns());
+        m.max_lag_ms = m.max_lag_ms.max(lag as f64 * 1e-6);
+        if lag > 2 * frame_period_ns {
+            m.behind_s += (twin.time_ns() - now_ns) as f64 * 1e-9;
+        }
+    };
+    bus_stop.store(true, Ordering::SeqCst);
+    let _ = bus_thread.join();
+    drop(hyperion);
+    drop(mjpeg);
+
+    // Ground truth over the session: from the first to the last frame with motion commanded.
+    m.stop_reason = stop_reason;
+    m.wall_time_s = t0.elapsed().as_secs_f64();
+    m.world_time_s = twin.time_ns() as f64 * 1e-9;
+    let end = twin.truth();
+    m.progress_m = end.progress_m;
+    m.insertion_m = end.insertion_m;
+    m.q3_m = end.q[2];
+    let first = rows.iter().position(|r| r.active);
+    let last = rows.iter().rposition(|r| r.active);
+    let dt_s = frame_period_ns as f64 * 1e-9;
+    if let (Some(a), Some(b)) = (first, last) {
+        let sess = &rows[a..=(b + 1).min(rows.len() - 1)];
+        m.session_s = (sess[sess.len() - 1].t_ns - sess[0].t_ns) as f64 * 1e-9;
+        let mut pen: f64 = 0.0;
+        for (i, r) in sess.iter().enumerate() {
+            if i > 0 {
+                let p = &sess[i - 1].tip;
+                m.l_et_mm += ((r.tip[0] - p[0]).powi(2) + (r.tip[1] - p[1]).powi(2) + (r.tip[2] - p[2]).powi(2)).sqrt() * 1e3;
+            }
+            m.contact_force_n.push(r.fmax, dt_s);
+            m.bending_energy_j.push(r.bending_j, dt_s);
+            m.torsion_energy_j.push(r.torsion_j, dt_s);
+            pen = pen.max(r.pen_m);
+        }
+        m.max_penetration_mm = pen * 1e3;
+    }
+    let mut csv = String::from("t_ns,active,q1_rad,q2_rad,q3_m,tip_x_m,tip_y_m,tip_z_m,progress_m,insertion_m,max_contact_n,max_penetration_m,bending_j,torsion_j\n");
+    for r in &rows {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.t_ns, r.active as u8, r.q[0], r.q[1], r.q[2], r.tip[0], r.tip[1], r.tip[2], r.progress_m, r.insertion_m, r.fmax, r.pen_m, r.bending_j, r.torsion_j
+        ));
+    }
+    write_atomic(&out.join("truth.csv"), &csv)?;
+    write_atomic(&out.join("truth.json"), &serde_json::to_string_pretty(&m)?)?;
+    if m.max_lag_ms > 2.0 * frame_period_ns as f64 * 1e-6 {
+        eprintln!(
+            "warning: the emulated world fell behind the wall clock by up to {:.0} ms ({:.1} s of world time more than two frames behind): this machine cannot simulate at --time-scale {}; lower it (and the robot's clock.time_scale)",
+            m.max_lag_ms, m.behind_s, opts.time_scale
+        );
+    }
+    Ok(m)
+}

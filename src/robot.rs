@@ -1,0 +1,652 @@
+//! `endotwin robot`: the same [`Navigator`] through the same [`run_loop`] on the physical
+//! robot (or on `endotwin emulate`), on a real monotonic clock.
+//!
+//! * [`RobotPlant`] binds the drivers (Hyperion FBG, Dynamixel motors, MJPEG or V4L2 camera)
+//!   and implements [`Plant`]: `advance_to` sleeps until the step's deadline on
+//!   [`Instant`] and monitors overruns. Policy: a step that starts more than
+//!   `clock.overrun_tolerance_s` late is an overrun; `stop_insertion_after_overruns`
+//!   consecutive ones stop the insertion until a step is on time again;
+//!   `halt_after_overruns` consecutive ones halt the session. A step more than one period
+//!   late re-anchors the clock (no burst of catch-up steps; the slip is reported).
+//! * The safety supervisor (on top of the runner's clamp to the motor limits): a maximum
+//!   insertion speed on every command; FBG elastic energy and lost-lumen limits that first
+//!   stop insertion and then halt; halts on a motor fault, a position beyond its limit, and
+//!   an FBG stream that went silent.
+//! * A clean stop on SIGINT / SIGTERM: the loop ends, the runner halts the motors, and the
+//!   trace and metrics are written.
+//! * `trace.csv` and `metrics.json` without truth columns (the robot has no ground truth).
+//! * Recording: [`SessionRecorder`] is the hook for the rerun recording (src/record.rs); it
+//!   sees every step and the command actually sent.
+//!
+//! On the robot only real depth estimators are valid: `shading` (classical, in the
+//! controller) or `vden` (the ONNX network). There is no oracle.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use endotwin_controller::fbg::FbgShapeSensor;
+use endotwin_controller::shading_depth::ShadingDepth;
+use endotwin_controller::{DepthEstimator, Navigator};
+use endotwin_hal::drivers::dynamixel::{addr, DynamixelConfig, DynamixelMotors, FdTransport, Units};
+use endotwin_hal::drivers::hyperion::{HyperionFbg, HyperionFbgStream};
+use endotwin_hal::drivers::mjpeg::MjpegCamera;
+use endotwin_hal::{
+    Camera, CameraFrame, DeviceError, ErrorKind, FbgCalibration, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
+};
+use serde::Serialize;
+
+use crate::metrics::Stat;
+use crate::robot_config::{parse_http_url, CameraKind, FbgMode, RobotConfig, RobotDepthSource};
+use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError, StepRecord};
+
+/// A device error of the robot plant: the driver's kind, device name and message.
+#[derive(Debug, thiserror::Error)]
+#[error("{message}")]
+pub struct RobotDeviceError {
+    kind: ErrorKind,
+    device: String,
+    message: String,
+}
+
+impl RobotDeviceError {
+    fn from<E: DeviceError>(e: E) -> Self {
+        Self { kind: e.kind(), device: e.device().to_string(), message: e.to_string() }
+    }
+}
+
+impl DeviceError for RobotDeviceError {
+    fn kind(&self) -> ErrorKind {
+        self.kind
+    }
+    fn device(&self) -> &str {
+        &self.device
+    }
+}
+
+enum FbgDriver {
+    Stream(HyperionFbgStream),
+    Poll(HyperionFbg),
+}
+
+enum CameraDriver {
+    Mjpeg(MjpegCamera),
+    #[cfg(feature = "v4l2")]
+    V4l2(endotwin_hal::drivers::v4l2::V4l2Camera),
+}
+
+/// Why insertion is currently stopped (each flag set and cleared by its own supervisor).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct InsertionInhibit {
+    /// Consecutive overruns.
+    pub overrun: bool,
+    /// FBG elastic energy above the stop-insertion limit.
+    pub energy: bool,
+    /// Lumen lost for too long.
+    pub lumen: bool,
+}
+
+impl InsertionInhibit {
+    /// Whether any supervisor stops insertion.
+    pub fn any(&self) -> bool {
+        self.overrun || self.energy || self.lumen
+    }
+}
+
+/// Counters of the real-time clock.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ClockStats {
+    /// Steps that started more than the tolerance late.
+    pub overruns: u64,
+    /// Longest run of consecutive overruns.
+    pub max_consecutive_overruns: u32,
+    /// Largest lateness of a step start, in ms (wall clock).
+    pub max_late_ms: f64,
+    /// Lateness of step starts, in ms (wall clock).
+    pub late_ms: Stat,
+    /// Times the clock was re-anchored after a step more than one period late.
+    pub slips: u64,
+    /// Total wall-clock time lost to re-anchoring, in s.
+    pub slip_s: f64,
+}
+
+/// The physical robot as a [`Plant`].
+pub struct RobotPlant {
+    motors: DynamixelMotors<FdTransport>,
+    fbg: FbgDriver,
+    camera: CameraDriver,
+    epoch: Instant,
+    time_scale: f64,
+    period: Duration,
+    tolerance: Duration,
+    stop_insertion_after: u32,
+    halt_after: u32,
+    consecutive: u32,
+    /// The clock's counters.
+    pub clock: ClockStats,
+    /// Lateness of the current step, ms.
+    pub late_ms: f64,
+    /// Insertion supervisors' state.
+    pub inhibit: InsertionInhibit,
+    max_insertion_speed: f64,
+    /// The command actually sent in the last step (after the supervisor).
+    pub last_sent: [f64; 3],
+    /// Commands the safety supervisor changed (insertion speed or an inhibit).
+    pub safety_clamped: u64,
+    /// Transient camera errors ridden through.
+    pub camera_errors: u64,
+    /// Transient FBG errors ridden through.
+    pub fbg_errors: u64,
+    /// Motor reads retried after a timeout or protocol error.
+    pub motor_retries: u64,
+    /// The last transient error message per device class, for the record.
+    pub last_error: Option<String>,
+}
+
+fn open_motors(cfg: &RobotConfig) -> Result<DynamixelMotors<FdTransport>> {
+    let m = &cfg.motors;
+    let port = m.port.display().to_string();
+    let open = || FdTransport::open(&m.port, Some(m.baud)).with_context(|| format!("motors: cannot open the serial port {port}"));
+    let dcfg = |zero: [i32; 3]| DynamixelConfig {
+        ids: m.ids,
+        units: Units { wheel_radius_m: m.wheel_radius_m, zero_ticks: zero },
+        timeout: Duration::from_secs_f64(m.timeout_s),
+        max_velocity_units: m.max_velocity_units,
+        device: format!("dynamixel {port}"),
+    };
+    let zero = match m.zero_ticks {
+        Some(z) => z,
+        None => {
+            // Homing: q = 0 at the positions read now.
+            let mut probe = DynamixelMotors::new(open()?, dcfg([0; 3]));
+            let mut z = [0i32; 3];
+            for (k, id) in m.ids.into_iter().enumerate() {
+                let (d, _) = probe.bus().read(id, addr::PRESENT_POSITION, 4).with_context(|| format!("motors: homing: reading servo {id}"))?;
+                z[k] = i32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+            }
+            z
+        }
+    };
+    DynamixelMotors::connect(open()?, dcfg(zero)).with_context(|| format!("motors: connecting to the servos {:?} on {port}", m.ids))
+}
+
+/// Reads the fibre calibration sheet (JSON `FbgCalibration`), relative to `base`.
+pub fn load_calibration(path: &Path, base: &Path) -> Result<FbgCalibration> {
+    let p = base.join(path);
+    let text = fs::read_to_string(&p).with_context(|| format!("fbg.calibration: cannot read {}", p.display()))?;
+    let cal: FbgCalibration = serde_json::from_str(&text).with_context(|| format!("fbg.calibration: {} is not an FbgCalibration", p.display()))?;
+    cal.validate().map_err(|e| anyhow::anyhow!("fbg.calibration: {}: {e}", p.display()))?;
+    Ok(cal)
+}
+
+impl RobotPlant {
+    /// Connects every device named in `cfg` (relative paths against `base`).
+    pub fn connect(cfg: &RobotConfig, cal: &FbgCalibration) -> Result<Self> {
+        let motors = open_motors(cfg)?;
+        let ft = Duration::from_secs_f64(cfg.fbg.timeout_s);
+        let fbg = match cfg.fbg.mode {
+            FbgMode::Stream => FbgDriver::Stream(
+                HyperionFbgStream::connect(cfg.fbg.stream.as_str(), cal.clone(), ft).with_context(|| format!("fbg: connecting to the Hyperion stream {}", cfg.fbg.stream))?,
+            ),
+            FbgMode::Poll => FbgDriver::Poll(
+                HyperionFbg::connect(cfg.fbg.command.as_str(), cal.clone(), ft).with_context(|| format!("fbg: connecting to the Hyperion {}", cfg.fbg.command))?,
+            ),
+        };
+        let ct = Duration::from_secs_f64(cfg.camera.timeout_s);
+        let camera = match cfg.camera.kind {
+            CameraKind::Mjpeg => {
+                let url = cfg.camera.url.as_deref().unwrap_or_default();
+                let (host, path) = parse_http_url(url).map_err(|e| anyhow::anyhow!("camera.url: {e}"))?;
+                CameraDriver::Mjpeg(MjpegCamera::connect(host.as_str(), &path, cfg.camera.intrinsics.clone(), ct).with_context(|| format!("camera: connecting to {url}"))?)
+            }
+            #[cfg(feature = "v4l2")]
+            CameraKind::V4l2 => {
+                let dev = cfg.camera.device.clone().unwrap_or_default();
+                let mut fourcc = [0u8; 4];
+                fourcc.copy_from_slice(&cfg.camera.fourcc.as_bytes()[..4]);
+                CameraDriver::V4l2(
+                    endotwin_hal::drivers::v4l2::V4l2Camera::open(&dev, fourcc, cfg.camera.intrinsics.clone(), 4)
+                        .with_context(|| format!("camera: opening {}", dev.display()))?,
+                )
+            }
+            #[cfg(not(feature = "v4l2"))]
+            CameraKind::V4l2 => anyhow::bail!("camera.kind = \"v4l2\": this build has no V4L2 support; rebuild with `--features v4l2`"),
+        };
+        let period_s = cfg.period_ns() as f64 * 1e-9 / cfg.clock.time_scale;
+        Ok(Self {
+            motors,
+            fbg,
+            camera,
+            epoch: Instant::now(),
+            time_scale: cfg.clock.time_scale,
+            period: Duration::from_secs_f64(period_s),
+            tolerance: Duration::from_secs_f64(cfg.clock.overrun_tolerance_s),
+            stop_insertion_after: cfg.clock.stop_insertion_after_overruns,
+            halt_after: cfg.clock.halt_after_overruns,
+            consecutive: 0,
+            clock: ClockStats::default(),
+            late_ms: 0.0,
+            inhibit: InsertionInhibit::default(),
+            max_insertion_speed: cfg.safety.max_insertion_speed_m_s,
+            last_sent: [0.0; 3],
+            safety_clamped: 0,
+            camera_errors: 0,
+            fbg_errors: 0,
+            motor_retries: 0,
+            last_error: None,
+        })
+    }
+
+    /// Restarts the control clock at time 0 now (call right before the loop).
+    pub fn start_clock(&mut self) {
+        self.epoch = Instant::now();
+    }
+
+    fn transient(kind: ErrorKind) -> bool {
+        matches!(kind, ErrorKind::Timeout | ErrorKind::Protocol | ErrorKind::Disconnected)
+    }
+}
+
+impl Plant for RobotPlant {
+    fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError> {
+        let deadline = self.epoch + Duration::from_secs_f64(t.seconds() / self.time_scale);
+        let now = Instant::now();
+        if now < deadline {
+            std::thread::sleep(deadline - now);
+        }
+        let late = Instant::now().saturating_duration_since(deadline);
+        self.late_ms = late.as_secs_f64() * 1e3;
+        self.clock.late_ms.push(self.late_ms, 0.0);
+        self.clock.max_late_ms = self.clock.max_late_ms.max(self.late_ms);
+        if late > self.tolerance {
+            self.clock.overruns += 1;
+            self.consecutive += 1;
+            self.clock.max_consecutive_overruns = self.clock.max_consecutive_overruns.max(self.consecutive);
+        } else {
+            self.consecutive = 0;
+        }
+        self.inhibit.overrun = self.consecutive >= self.stop_insertion_after;
+        if late > self.period {
+            // Re-anchor: the next deadline is one period from now, not in the past.
+            self.epoch += late;
+            self.clock.slips += 1;
+            self.clock.slip_s += late.as_secs_f64();
+        }
+        if self.consecutive >= self.halt_after {
+            return Err(PlantError(format!(
+                "real-time clock: {} consecutive overruns (last {:.1} ms late, tolerance {:.1} ms): halting",
+                self.consecutive,
+                self.late_ms,
+                self.tolerance.as_secs_f64() * 1e3
+            )));
+        }
+        Ok(())
+    }
+}
+
+impl Camera for RobotPlant {
+    type Error = RobotDeviceError;
+    fn grab(&mut self, now: Stamp) -> Result<Option<CameraFrame>, RobotDeviceError> {
+        let r = match &mut self.camera {
+            CameraDriver::Mjpeg(c) => c.grab(now).map_err(RobotDeviceError::from),
+            #[cfg(feature = "v4l2")]
+            CameraDriver::V4l2(c) => c.grab(now).map_err(RobotDeviceError::from),
+        };
+        match r {
+            Err(e) if Self::transient(e.kind) => {
+                // Ridden through: a missing frame is a lost lumen to the supervisor.
+                self.camera_errors += 1;
+                tracing::warn!("camera: {e}");
+                self.last_error = Some(e.to_string());
+                Ok(None)
+            }
+            r => r,
+        }
+    }
+}
+
+impl FbgInterrogator for RobotPlant {
+    type Error = RobotDeviceError;
+    fn read(&mut self, now: Stamp) -> Result<Option<FbgSample>, RobotDeviceError> {
+        let r = match &mut self.fbg {
+            FbgDriver::Stream(f) => f.read(now).map_err(RobotDeviceError::from),
+            FbgDriver::Poll(f) => f.read(now).map_err(RobotDeviceError::from),
+        };
+        match r {
+            Err(e) if Self::transient(e.kind) => {
+                // Ridden through: the supervisor halts when the stream stays silent.
+                self.fbg_errors += 1;
+                tracing::warn!("fbg: {e}");
+                self.last_error = Some(e.to_string());
+                Ok(None)
+            }
+            r => r,
+        }
+    }
+}
+
+impl Motors for RobotPlant {
+    type Error = RobotDeviceError;
+    fn state(&mut self) -> Result<MotorState, RobotDeviceError> {
+        match self.motors.state() {
+            Err(e) if matches!(e.kind(), ErrorKind::Timeout | ErrorKind::Protocol) => {
+                // One retry (a lost status packet); a second failure ends the session.
+                self.motor_retries += 1;
+                tracing::warn!("motors: {e}; retrying once");
+                self.motors.state().map_err(RobotDeviceError::from)
+            }
+            r => r.map_err(RobotDeviceError::from),
+        }
+    }
+    fn command(&mut self, cmd: &MotorCommand) -> Result<(), RobotDeviceError> {
+        let mut v = cmd.velocity;
+        v[2] = v[2].clamp(-self.max_insertion_speed, self.max_insertion_speed);
+        if self.inhibit.any() {
+            v[2] = v[2].min(0.0);
+        }
+        if v != cmd.velocity {
+            self.safety_clamped += 1;
+        }
+        self.motors.command(&MotorCommand { stamp: cmd.stamp, velocity: v }).map_err(RobotDeviceError::from)?;
+        self.last_sent = v;
+        Ok(())
+    }
+    fn halt(&mut self) -> Result<(), RobotDeviceError> {
+        self.last_sent = [0.0; 3];
+        self.motors.halt().map_err(RobotDeviceError::from)
+    }
+}
+
+/// The hook for recording a robot session (the rerun recording of src/record.rs plugs in
+/// here, with the twin's layout less the truth entities).
+pub trait SessionRecorder {
+    /// One control step; `sent` is the command actually sent to the motors.
+    fn step(&mut self, rec: &StepRecord<'_>, sent: &[f64; 3]) -> Result<()>;
+    /// Flushes the recording (called on every exit path of the loop).
+    fn finish(&mut self) -> Result<()>;
+}
+
+/// Options of `endotwin robot`.
+#[derive(Default)]
+pub struct RobotOptions {
+    /// Output folder for trace.csv and metrics.json.
+    pub out: Option<PathBuf>,
+    /// A recorder (rerun), if any.
+    pub recorder: Option<Box<dyn SessionRecorder>>,
+    /// Stop flag (SIGINT / SIGTERM); installed by [`run`] when `None`.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// What `metrics.json` of a robot session contains (no truth: the robot has none).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RobotMetrics {
+    /// Configuration name.
+    pub name: String,
+    /// `planning` or `no-planning`.
+    pub method: String,
+    /// Depth source (`shading` or `vden`).
+    pub depth_source: String,
+    /// Whether the goal was reached without a safety stop.
+    pub success: bool,
+    /// Why the session ended.
+    pub reason: String,
+    /// Control time at the end (T_in when successful), s.
+    pub t_in_s: f64,
+    /// Control steps.
+    pub steps: u64,
+    /// Image error norm, px.
+    pub e_px: Stat,
+    /// Image error norm, normalised.
+    pub e_norm: Stat,
+    /// FBG elastic energy, J.
+    pub fbg_energy_j: Stat,
+    /// Shape-flow prediction error.
+    pub shape_flow_error: Stat,
+    /// Final encoder insertion q3, m.
+    pub encoder_insertion_m: f64,
+    /// Encoder path length of q3 (sum of |dq3|), m.
+    pub q3_travel_m: f64,
+    /// Commands the runner's limit clamp changed.
+    pub supervised_commands: u64,
+    /// Commands the safety supervisor changed (insertion speed, inhibits).
+    pub safety_clamped_commands: u64,
+    /// Control seconds with insertion stopped by a supervisor.
+    pub insertion_inhibited_s: f64,
+    /// MPC fallbacks to the velocity law.
+    pub mpc_fallbacks: u64,
+    /// Camera frames used.
+    pub camera_frames: u64,
+    /// FBG samples used.
+    pub fbg_samples: u64,
+    /// Transient camera errors ridden through.
+    pub camera_errors: u64,
+    /// Transient FBG errors ridden through.
+    pub fbg_errors: u64,
+    /// Motor reads retried.
+    pub motor_retries: u64,
+    /// The real-time clock's counters.
+    pub clock: ClockStats,
+    /// Control seconds per wall-clock second configured.
+    pub time_scale: f64,
+    /// Wall-clock time of the loop, s.
+    pub wall_time_s: f64,
+}
+
+/// The robot trace's columns (one row per step; no truth).
+pub const ROBOT_TRACE_HEADER: &str = "t_ns,seq,late_ms,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,sent1_rad_s,sent2_rad_s,sent3_m_s,supervised,inhibit,law,camera,fbg_samples,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error";
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| x.to_string()).unwrap_or_default()
+}
+
+fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
+    let m = &r.frame.motors;
+    let t = &r.step.telemetry;
+    let inh = p.inhibit;
+    let code = (inh.overrun as u8) | (inh.energy as u8) << 1 | (inh.lumen as u8) << 2;
+    format!(
+        "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        r.frame.stamp.t_ns,
+        r.frame.stamp.seq,
+        p.late_ms,
+        m.position[0],
+        m.position[1],
+        m.position[2],
+        m.velocity[0],
+        m.velocity[1],
+        m.velocity[2],
+        r.step.command.velocity[0],
+        r.step.command.velocity[1],
+        r.step.command.velocity[2],
+        p.last_sent[0],
+        p.last_sent[1],
+        p.last_sent[2],
+        r.supervised as u8,
+        code,
+        t.law,
+        r.frame.camera.is_some() as u8,
+        r.frame.fbg.len(),
+        t.roi_found.map(|b| (b as u8).to_string()).unwrap_or_default(),
+        opt(t.y.map(|y| y[0])),
+        opt(t.y.map(|y| y[1])),
+        opt(t.e_px.map(|e| e[0])),
+        opt(t.e_px.map(|e| e[1])),
+        t.insertion_scale,
+        opt(t.mpc_cost),
+        t.mpc_iterations,
+        t.fallback.is_some() as u8,
+        opt(t.energy_fbg_j),
+        opt(t.energy_predicted_j),
+        opt(t.shape_flow_error),
+    )
+}
+
+/// The depth estimator named by the configuration (never an oracle).
+pub fn depth_estimator(cfg: &RobotConfig) -> Result<Box<dyn DepthEstimator>> {
+    match cfg.depth.source {
+        RobotDepthSource::Shading => Ok(Box::new(ShadingDepth::new(cfg.depth.shading.clone()).context("depth.shading")?)),
+        // The VDEN ONNX estimator (another branch) is wired here when it lands.
+        RobotDepthSource::Vden => anyhow::bail!("depth.source = \"vden\": the VDEN model is not available in this build yet; use depth.source = \"shading\""),
+    }
+}
+
+/// The result of a session.
+#[derive(Debug, Clone)]
+pub struct RobotResult {
+    /// The metrics (also in metrics.json).
+    pub metrics: RobotMetrics,
+    /// The trace (also in trace.csv).
+    pub trace: String,
+}
+
+/// Runs one robot session. The trace and metrics are written (to `opts.out`) on every exit
+/// path after the devices connected, including a device failure and a signal.
+pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result<RobotResult> {
+    let stop = match opts.stop.take() {
+        Some(s) => s,
+        None => crate::emulate::stop_flag()?,
+    };
+    let cal = load_calibration(&cfg.fbg.calibration, base_dir)?;
+    let depth = depth_estimator(cfg)?;
+    let depth_name = depth.name().to_string();
+    let sensor = FbgShapeSensor::new(cal.clone(), cfg.endoscope.clone(), cfg.shape_sensing.clone()).context("building the FBG shape sensor from fbg.calibration")?;
+    let mut nav = Navigator::new(cfg.controller.clone(), cfg.motors.limits.clone(), depth)
+        .context("building the navigator")?
+        .with_shape_sensor(Box::new(sensor), cfg.endoscope.clone());
+    let mut plant = RobotPlant::connect(cfg, &cal)?;
+    let period_ns = cfg.period_ns();
+    let dt_s = period_ns as f64 * 1e-9;
+    let lc = LoopConfig { period_ns, time_limit_ns: Stamp::ns_from_seconds(cfg.goal.time_limit_s), limits: cfg.motors.limits.clone() };
+    let mut m = RobotMetrics { name: cfg.name.clone(), method: cfg.controller.method.name().to_string(), depth_source: depth_name, time_scale: cfg.clock.time_scale, ..Default::default() };
+    let mut trace = String::from(ROBOT_TRACE_HEADER);
+    trace.push('\n');
+    let safety = cfg.safety.clone();
+    let limits = cfg.motors.limits.clone();
+    let goal = cfg.goal.insertion_m;
+    let mut lost_s = 0.0;
+    let mut since_fbg_s = 0.0;
+    let mut since_frame_s = 0.0;
+    let mut prev_q3: Option<f64> = None;
+    let mut fallbacks = 0;
+    let mut recorder = opts.recorder.take();
+    let mut record_error: Option<String> = None;
+    let wall = Instant::now();
+    plant.start_clock();
+    let result = run_loop(&mut plant, &mut nav, &lc, |p, r| {
+        trace.push_str(&trace_row(r, p));
+        trace.push('\n');
+        if let Some(rec) = recorder.as_mut() {
+            if let Err(e) = rec.step(r, &p.last_sent) {
+                record_error.get_or_insert(e.to_string());
+            }
+        }
+        let t = &r.step.telemetry;
+        let st = &r.frame.motors;
+        if let Some(e) = t.e_px {
+            m.e_px.push(e[0].hypot(e[1]), dt_s);
+        }
+        if let Some(e) = t.e_norm {
+            m.e_norm.push(e[0].hypot(e[1]), dt_s);
+        }
+        if let Some(e) = t.energy_fbg_j {
+            m.fbg_energy_j.push(e, dt_s);
+        }
+        if let Some(f) = t.shape_flow_error {
+            m.shape_flow_error.push(f, dt_s);
+        }
+        if t.fallback.is_some() {
+            fallbacks += 1;
+        }
+        if p.inhibit.any() {
+            m.insertion_inhibited_s += dt_s;
+        }
+        m.camera_frames += r.frame.camera.is_some() as u64;
+        m.fbg_samples += r.frame.fbg.len() as u64;
+        m.encoder_insertion_m = st.position[2];
+        if let Some(q) = prev_q3 {
+            m.q3_travel_m += (st.position[2] - q).abs();
+        }
+        prev_q3 = Some(st.position[2]);
+        m.t_in_s = r.frame.stamp.seconds();
+        // Lost lumen: no lumen found, or no frame for more than three periods.
+        since_frame_s = if r.frame.camera.is_some() { 0.0 } else { since_frame_s + dt_s };
+        if t.roi_found == Some(false) || t.y.is_none() || since_frame_s > 3.0 * dt_s {
+            lost_s += dt_s;
+        } else if t.roi_found == Some(true) {
+            lost_s = 0.0;
+        }
+        since_fbg_s = if r.frame.fbg.is_empty() { since_fbg_s + dt_s } else { 0.0 };
+        let energy = t.energy_fbg_j.into_iter().chain(t.energy_measured_j).fold(f64::NAN, f64::max);
+        if stop.load(Ordering::SeqCst) {
+            return Flow::Stop { success: false, reason: "stopped by the operator (signal)".into() };
+        }
+        if let Some(k) = st.faults.iter().position(|f| f.any()) {
+            return Flow::Stop { success: false, reason: format!("safety: motor q{} fault {:?}", k + 1, st.faults[k]) };
+        }
+        for k in 0..3 {
+            if st.position[k] < limits.position_min[k] - safety.position_margin || st.position[k] > limits.position_max[k] + safety.position_margin {
+                return Flow::Stop { success: false, reason: format!("safety: q{} = {:.4} beyond its limits [{}, {}]", k + 1, st.position[k], limits.position_min[k], limits.position_max[k]) };
+            }
+        }
+        if energy > safety.max_elastic_energy_j {
+            return Flow::Stop { success: false, reason: format!("safety: FBG elastic energy {energy:.3} J > {:.3} J", safety.max_elastic_energy_j) };
+        }
+        // Hysteresis: insertion resumes below 90 % of the stop-insertion energy.
+        if energy > safety.stop_insertion_energy_j {
+            p.inhibit.energy = true;
+        } else if !(energy > 0.9 * safety.stop_insertion_energy_j) {
+            p.inhibit.energy = false;
+        }
+        if lost_s > safety.lost_lumen_timeout_s {
+            return Flow::Stop { success: false, reason: format!("stopped safely: lumen lost for {lost_s:.1} s") };
+        }
+        p.inhibit.lumen = lost_s > safety.lost_lumen_stop_insertion_s;
+        if since_fbg_s > safety.fbg_timeout_s {
+            return Flow::Stop { success: false, reason: format!("safety: no FBG sample for {since_fbg_s:.2} s (energy unenforceable)") };
+        }
+        if let Some(g) = goal {
+            if st.position[2] >= g {
+                return Flow::Stop { success: true, reason: format!("goal reached: insertion q3 {:.4} m >= {g:.4} m", st.position[2]) };
+            }
+        }
+        Flow::Continue
+    });
+    m.wall_time_s = wall.elapsed().as_secs_f64();
+    m.mpc_fallbacks = fallbacks;
+    m.clock = plant.clock.clone();
+    m.safety_clamped_commands = plant.safety_clamped;
+    m.camera_errors = plant.camera_errors;
+    m.fbg_errors = plant.fbg_errors;
+    m.motor_retries = plant.motor_retries;
+    match &result {
+        Ok(s) => {
+            m.success = s.success;
+            m.reason = s.reason.clone();
+            m.steps = s.steps;
+            m.supervised_commands = s.supervised_commands;
+        }
+        Err(e) => {
+            m.success = false;
+            m.reason = format!("error: {e}");
+            m.steps = trace.lines().count().saturating_sub(1) as u64;
+        }
+    }
+    if let Some(rec) = recorder.as_mut() {
+        if let Err(e) = rec.finish() {
+            record_error.get_or_insert(e.to_string());
+        }
+    }
+    if let Some(out) = &opts.out {
+        fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        fs::write(out.join("trace.csv"), &trace).with_context(|| format!("writing {}/trace.csv", out.display()))?;
+        fs::write(out.join("metrics.json"), serde_json::to_string_pretty(&m)?).with_context(|| format!("writing {}/metrics.json", out.display()))?;
+    }
+    if let Some(e) = record_error {
+        tracing::warn!("recording: {e}");
+    }
+    result.context("the robot session failed (motors halted; trace and metrics written)")?;
+    Ok(RobotResult { metrics: m, trace })
+}
