@@ -21,6 +21,11 @@
 //! 4 nm window the plan spans 400 nm, more than a physical instrument's scan range; the
 //! protocol does not care. (Approximation, stated.)
 //!
+//! **Start.** The world is held at t = 0 (its first frame and FBG sample re-published so
+//! that drivers can connect) until the first motion command arrives on the bus, so a robot
+//! session starts from the same state as `endotwin run` rather than from a scope that
+//! settled under gravity while the robot connected; `--free-run` runs it from launch.
+//!
 //! Outputs in `--out`: `addresses.json` (or `--addresses`), `robot.toml` (a complete robot
 //! configuration for these devices, without `[goal]`), `fbg-calibration.json`, and on exit
 //! `truth.json` (the twin's ground truth over the session) and `truth.csv` (per frame).
@@ -77,6 +82,10 @@ pub struct EmulateOptions {
     pub grating_window_nm: f64,
     /// JPEG quality of the camera stream.
     pub jpeg_quality: u8,
+    /// Run the world from launch instead of holding it at t = 0 until the first motion
+    /// command (the default hold makes a robot session start from the same state as
+    /// `endotwin run`, instead of from a scope that settled while the robot connected).
+    pub free_run: bool,
 }
 
 impl Default for EmulateOptions {
@@ -92,6 +101,7 @@ impl Default for EmulateOptions {
             mjpeg_port: 0,
             grating_window_nm: 4.0,
             jpeg_quality: 95,
+            free_run: false,
         }
     }
 }
@@ -170,6 +180,8 @@ pub struct TruthMetrics {
     pub fbg_samples: u64,
     /// Goal-velocity writes received from the bus.
     pub motor_commands: u64,
+    /// Wall-clock seconds the world was held at t = 0 waiting for the first motion command.
+    pub held_s: f64,
 }
 
 #[derive(Debug, Default)]
@@ -299,6 +311,7 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
             zero_ticks: Some(a.zero_ticks),
             timeout_s: 0.05,
             max_velocity_units: 1023,
+            interpolate_ticks: true,
             limits: s.motors.clone(),
         },
         fbg: FbgConfig { mode: FbgMode::Stream, command: a.hyperion_command.clone(), stream: a.hyperion_stream.clone(), calibration: a.fbg_calibration.clone(), timeout_s: 0.5 },
@@ -418,10 +431,16 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
 
     // The world loop.
     let dt_ns = Stamp::ns_from_seconds(s.physics.dt_s).max(1);
-    let chunk_ns = 2 * dt_ns;
+    let chunk_ns = dt_ns;
     let frame_period_ns = s.control_period_ns();
     let mut next_frame_ns = 0u64;
-    let t0 = Instant::now();
+    let launch = Instant::now();
+    let mut t0 = Instant::now();
+    // Hold at t = 0 (re-publishing the first frame and FBG sample so that drivers can
+    // connect) until the first motion command, unless --free-run.
+    let mut held = !opts.free_run;
+    let mut first_frame: Option<CameraFrame> = None;
+    let mut last_hold_publish = Instant::now() - Duration::from_secs(1);
     let mut rows: Vec<TruthRow> = Vec::new();
     let mut m = TruthMetrics { scenario: s.name.clone(), seed: s.seed, time_scale: opts.time_scale, ..Default::default() };
     let start_truth = twin.truth();
@@ -437,10 +456,44 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
                 break format!("stop file {}", f.display());
             }
         }
-        let wall = t0.elapsed();
-        if opts.duration_s.is_some_and(|d| wall.as_secs_f64() >= d) {
+        if opts.duration_s.is_some_and(|d| launch.elapsed().as_secs_f64() >= d) {
             break "duration".to_string();
         }
+        if held {
+            let moving = motors.lock().map(|g| (0..3).any(|k| g.torque[k] && g.goal_units[k] != 0)).unwrap_or(true);
+            if moving {
+                held = false;
+                m.held_s = launch.elapsed().as_secs_f64();
+                t0 = Instant::now();
+            } else {
+                if last_hold_publish.elapsed() >= Duration::from_secs_f64(frame_period_ns as f64 * 1e-9 / opts.time_scale) {
+                    last_hold_publish = Instant::now();
+                    if first_frame.is_none() {
+                        first_frame = Camera::grab(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
+                        m.frames += first_frame.is_some() as u64;
+                        next_frame_ns = frame_period_ns;
+                        if let Some(sample) = FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))? {
+                            m.fbg_samples += 1;
+                            if let Ok(mut g) = peaks.lock() {
+                                *g = Some(peak_frame(&sample, &twin_cal, &wdm));
+                            }
+                        }
+                        let st = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
+                        if let Ok(mut g) = motors.lock() {
+                            for k in 0..3 {
+                                g.ticks[k] = units.position_ticks(k, st.position[k]).round() as i32;
+                            }
+                        }
+                    }
+                    if let (Some(f), Ok(mut g)) = (&first_frame, frames.lock()) {
+                        *g = Some(f.clone());
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(1));
+                continue;
+            }
+        }
+        let wall = t0.elapsed();
         let target_ns = (wall.as_nanos() as f64 * opts.time_scale) as u64;
         let now_ns = twin.time_ns();
         if target_ns < now_ns + dt_ns {
@@ -464,7 +517,8 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
             active_since_frame = true;
         }
         Motors::command(&mut twin, &MotorCommand { stamp: Stamp::new(now_ns, 0), velocity: v }).map_err(|e| anyhow::anyhow!("{e}"))?;
-        twin.advance_to(target_ns.min(now_ns + chunk_ns));
+        // Stop exactly at the next exposure, as `endotwin run` renders at k x period.
+        twin.advance_to(target_ns.min(now_ns + chunk_ns).min(next_frame_ns.max(now_ns + dt_ns)));
         let t_ns = twin.time_ns();
         // FBG: the newest acquisition is what the instrument streams next.
         let mut newest = None;
@@ -487,9 +541,9 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
             m.motor_commands = g.commands;
         }
         // Camera: one exposure per period.
-        if t_ns >= next_frame_ns {
+        if t_ns + dt_ns > next_frame_ns {
             let stamp = Stamp::new(t_ns, m.frames);
-            next_frame_ns += frame_period_ns * ((t_ns - next_frame_ns) / frame_period_ns + 1);
+            next_frame_ns += frame_period_ns * (t_ns.saturating_sub(next_frame_ns) / frame_period_ns + 1);
             if let Some(f) = Camera::grab(&mut twin, stamp).map_err(|e| anyhow::anyhow!("{e}"))? {
                 m.frames += 1;
                 if let Ok(mut g) = frames.lock() {
@@ -525,7 +579,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
 
     // Ground truth over the session: from the first to the last frame with motion commanded.
     m.stop_reason = stop_reason;
-    m.wall_time_s = t0.elapsed().as_secs_f64();
+    m.wall_time_s = launch.elapsed().as_secs_f64();
     m.world_time_s = twin.time_ns() as f64 * 1e-9;
     let end = twin.truth();
     m.progress_m = end.progress_m;

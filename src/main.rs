@@ -136,6 +136,9 @@ enum Command {
         /// MJPEG HTTP port; 0 = ephemeral.
         #[arg(long, default_value_t = 0)]
         mjpeg_port: u16,
+        /// Run the world from launch (default: hold it at t = 0 until the first motion command).
+        #[arg(long)]
+        free_run: bool,
     },
     /// Run the navigator on the physical robot (or on `endotwin emulate`) from a robot.toml;
     /// writes trace.csv and metrics.json (no truth) to --out.
@@ -146,6 +149,12 @@ enum Command {
         /// Output folder for trace.csv and metrics.json.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Override goal.insertion_m: the encoder insertion q3 (m) that ends the session.
+        #[arg(long)]
+        insertion_goal: Option<f64>,
+        /// Override goal.time_limit_s (control seconds).
+        #[arg(long)]
+        time_limit: Option<f64>,
         /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
@@ -321,15 +330,23 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(ExitCode::SUCCESS)
         }
-        Command::Emulate { scenario, seed, addresses, out, duration, stop_file, time_scale, hyperion_port, mjpeg_port } => {
+        Command::Emulate { scenario, seed, addresses, out, duration, stop_file, time_scale, hyperion_port, mjpeg_port, free_run } => {
             let (s, base) = load(&scenario)?;
-            let opts = endotwin::emulate::EmulateOptions { seed, addresses, out, duration_s: duration, stop_file, time_scale, hyperion_port, mjpeg_port, ..Default::default() };
+            let opts = endotwin::emulate::EmulateOptions { seed, addresses, out, duration_s: duration, stop_file, time_scale, hyperion_port, mjpeg_port, free_run, ..Default::default() };
             let m = endotwin::emulate::run(&s, &base, &opts)?;
             println!("emulator stopped ({}): world {:.1} s, progress {:.3} m (from {:.3}), max lag {:.0} ms", m.stop_reason, m.world_time_s, m.progress_m, m.start_progress_m, m.max_lag_ms);
             Ok(ExitCode::SUCCESS)
         }
-        Command::Robot { config, out, json } => {
-            let cfg = endotwin::robot_config::RobotConfig::load(&config)?;
+        Command::Robot { config, out, insertion_goal, time_limit, json } => {
+            let mut cfg = endotwin::robot_config::RobotConfig::load(&config)?;
+            if let Some(g) = insertion_goal {
+                anyhow::ensure!(g.is_finite() && g > 0.0, "--insertion-goal must be positive, got {g}");
+                cfg.goal.insertion_m = Some(g);
+            }
+            if let Some(t) = time_limit {
+                anyhow::ensure!(t.is_finite() && t > 0.0, "--time-limit must be positive, got {t}");
+                cfg.goal.time_limit_s = t;
+            }
             let base = Scenario::base_dir(&config);
             let r = endotwin::robot::run(&cfg, &base, endotwin::robot::RobotOptions { out: out.clone(), ..Default::default() })?;
             let m = &r.metrics;

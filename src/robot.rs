@@ -109,6 +109,10 @@ pub struct ClockStats {
     pub late_ms: Stat,
     /// Times the clock was re-anchored after a step more than one period late.
     pub slips: u64,
+    /// Wall-clock time spent waiting for a frame after the deadline (camera sync), in ms.
+    pub sync_wait_ms: Stat,
+    /// Steps whose camera-sync wait ended without a new frame.
+    pub sync_misses: u64,
     /// Total wall-clock time lost to re-anchoring, in s.
     pub slip_s: f64,
 }
@@ -144,6 +148,15 @@ pub struct RobotPlant {
     pub motor_retries: u64,
     /// The last transient error message per device class, for the record.
     pub last_error: Option<String>,
+    camera_sync: bool,
+    sync_margin: Duration,
+    pending_frame: Option<CameraFrame>,
+    units: Units,
+    residual_units: [f64; 3],
+    interpolate: bool,
+    q_hat: Option<[f64; 3]>,
+    t_now: Stamp,
+    t_state: Option<Stamp>,
 }
 
 fn open_motors(cfg: &RobotConfig) -> Result<DynamixelMotors<FdTransport>> {
@@ -237,12 +250,72 @@ impl RobotPlant {
             fbg_errors: 0,
             motor_retries: 0,
             last_error: None,
+            camera_sync: cfg.clock.camera_sync,
+            sync_margin: Duration::from_secs_f64(cfg.clock.camera_sync_margin_s),
+            pending_frame: None,
+            units: Units { wheel_radius_m: cfg.motors.wheel_radius_m, zero_ticks: [0; 3] },
+            residual_units: [0.0; 3],
+            interpolate: cfg.motors.interpolate_ticks,
+            q_hat: None,
+            t_now: Stamp::default(),
+            t_state: None,
         })
     }
 
     /// Restarts the control clock at time 0 now (call right before the loop).
     pub fn start_clock(&mut self) {
         self.epoch = Instant::now();
+    }
+
+    /// Camera sync: wait up to one period for a new frame, then shift the clock so the next
+    /// deadline falls `sync_margin` before the next expected frame.
+    fn sync_to_camera(&mut self, t: Stamp) {
+        let start = Instant::now();
+        let limit = start + self.period;
+        loop {
+            match self.grab_driver(t) {
+                Ok(Some(f)) => {
+                    self.pending_frame = Some(f);
+                    break;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    self.note_camera_error(e);
+                    break;
+                }
+            }
+            if Instant::now() >= limit {
+                self.clock.sync_misses += 1;
+                return;
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        let waited = start.elapsed();
+        self.clock.sync_wait_ms.push(waited.as_secs_f64() * 1e3, 0.0);
+        if waited < Duration::from_micros(500) {
+            // The frame was already waiting (its age is unknown, up to a period): bring the
+            // next deadline a quarter period earlier, until deadlines precede the frames.
+            self.epoch = self.epoch.checked_sub(self.period / 4).unwrap_or(self.epoch);
+            return;
+        }
+        // The frame arrived `waited` after the deadline: move the phase so that the next
+        // deadline is `sync_margin` before the next frame (bounded to half a period per step).
+        let shift = waited.saturating_sub(self.sync_margin).min(self.period / 2);
+        self.epoch += shift;
+    }
+
+    fn grab_driver(&mut self, now: Stamp) -> Result<Option<CameraFrame>, RobotDeviceError> {
+        match &mut self.camera {
+            CameraDriver::Mjpeg(c) => c.grab(now).map_err(RobotDeviceError::from),
+            #[cfg(feature = "v4l2")]
+            CameraDriver::V4l2(c) => c.grab(now).map_err(RobotDeviceError::from),
+        }
+    }
+
+    fn note_camera_error(&mut self, e: RobotDeviceError) {
+        self.camera_errors += 1;
+        tracing::warn!("camera: {e}");
+        self.last_error = Some(e.to_string());
     }
 
     fn transient(kind: ErrorKind) -> bool {
@@ -252,6 +325,7 @@ impl RobotPlant {
 
 impl Plant for RobotPlant {
     fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError> {
+        self.t_now = t;
         let deadline = self.epoch + Duration::from_secs_f64(t.seconds() / self.time_scale);
         let now = Instant::now();
         if now < deadline {
@@ -275,6 +349,9 @@ impl Plant for RobotPlant {
             self.clock.slips += 1;
             self.clock.slip_s += late.as_secs_f64();
         }
+        if self.camera_sync {
+            self.sync_to_camera(t);
+        }
         if self.consecutive >= self.halt_after {
             return Err(PlantError(format!(
                 "real-time clock: {} consecutive overruns (last {:.1} ms late, tolerance {:.1} ms): halting",
@@ -290,17 +367,13 @@ impl Plant for RobotPlant {
 impl Camera for RobotPlant {
     type Error = RobotDeviceError;
     fn grab(&mut self, now: Stamp) -> Result<Option<CameraFrame>, RobotDeviceError> {
-        let r = match &mut self.camera {
-            CameraDriver::Mjpeg(c) => c.grab(now).map_err(RobotDeviceError::from),
-            #[cfg(feature = "v4l2")]
-            CameraDriver::V4l2(c) => c.grab(now).map_err(RobotDeviceError::from),
-        };
-        match r {
+        if let Some(f) = self.pending_frame.take() {
+            return Ok(Some(f));
+        }
+        match self.grab_driver(now) {
             Err(e) if Self::transient(e.kind) => {
                 // Ridden through: a missing frame is a lost lumen to the supervisor.
-                self.camera_errors += 1;
-                tracing::warn!("camera: {e}");
-                self.last_error = Some(e.to_string());
+                self.note_camera_error(e);
                 Ok(None)
             }
             r => r,
@@ -331,6 +404,33 @@ impl FbgInterrogator for RobotPlant {
 impl Motors for RobotPlant {
     type Error = RobotDeviceError;
     fn state(&mut self) -> Result<MotorState, RobotDeviceError> {
+        let mut st = self.read_state()?;
+        if self.interpolate {
+            // Between ticks: predict with the velocity sent, then keep the estimate within the
+            // reading's quantisation interval (the true position is within 1/2 tick of it).
+            let dt = self.t_state.map(|p| (self.t_now.t_ns.saturating_sub(p.t_ns)) as f64 * 1e-9).unwrap_or(0.0);
+            let mut q = self.q_hat.unwrap_or(st.position);
+            for k in 0..3 {
+                let half = 0.5 * endotwin_hal::drivers::dynamixel::units::RAD_PER_TICK * if k == 2 { self.units.wheel_radius_m } else { 1.0 };
+                let pred = q[k] + self.last_sent[k] * dt;
+                q[k] = if st.faults[k].no_response { pred } else { pred.clamp(st.position[k] - half, st.position[k] + half) };
+            }
+            self.q_hat = Some(q);
+            self.t_state = Some(self.t_now);
+            st.position = q;
+        }
+        Ok(st)
+    }
+    fn command(&mut self, cmd: &MotorCommand) -> Result<(), RobotDeviceError> {
+        self.command_inner(cmd)
+    }
+    fn halt(&mut self) -> Result<(), RobotDeviceError> {
+        self.halt_inner()
+    }
+}
+
+impl RobotPlant {
+    fn read_state(&mut self) -> Result<MotorState, RobotDeviceError> {
         match self.motors.state() {
             Err(e) if matches!(e.kind(), ErrorKind::Timeout | ErrorKind::Protocol) => {
                 // One retry (a lost status packet); a second failure ends the session.
@@ -341,7 +441,7 @@ impl Motors for RobotPlant {
             r => r.map_err(RobotDeviceError::from),
         }
     }
-    fn command(&mut self, cmd: &MotorCommand) -> Result<(), RobotDeviceError> {
+    fn command_inner(&mut self, cmd: &MotorCommand) -> Result<(), RobotDeviceError> {
         let mut v = cmd.velocity;
         v[2] = v[2].clamp(-self.max_insertion_speed, self.max_insertion_speed);
         if self.inhibit.any() {
@@ -350,12 +450,22 @@ impl Motors for RobotPlant {
         if v != cmd.velocity {
             self.safety_clamped += 1;
         }
+        // Sigma-delta quantisation to the servos' velocity resolution (0.229 rpm): the
+        // rounding residual is carried to the next step, so the mean velocity is exact and a
+        // small command is not lost in the dead band of the rounding.
+        for k in 0..3 {
+            let want = self.units.velocity_units(k, v[k]) + self.residual_units[k];
+            let sent = want.round();
+            self.residual_units[k] = if v[k] == 0.0 { 0.0 } else { (want - sent).clamp(-1.0, 1.0) };
+            v[k] = self.units.velocity(k, sent as i32);
+        }
         self.motors.command(&MotorCommand { stamp: cmd.stamp, velocity: v }).map_err(RobotDeviceError::from)?;
         self.last_sent = v;
         Ok(())
     }
-    fn halt(&mut self) -> Result<(), RobotDeviceError> {
+    fn halt_inner(&mut self) -> Result<(), RobotDeviceError> {
         self.last_sent = [0.0; 3];
+        self.residual_units = [0.0; 3];
         self.motors.halt().map_err(RobotDeviceError::from)
     }
 }

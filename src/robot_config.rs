@@ -75,11 +75,25 @@ pub struct ClockConfig {
     pub stop_insertion_after_overruns: u32,
     /// This many consecutive overruns halt the session.
     pub halt_after_overruns: u32,
+    /// Lock the control phase to the camera: after each deadline wait (up to one period) for
+    /// a frame newer than the last step's, and shift the clock so that the next deadline falls
+    /// `camera_sync_margin_s` before the next frame (minimum image latency).
+    pub camera_sync: bool,
+    /// How long before the expected frame the deadline is put, in s (wall clock).
+    pub camera_sync_margin_s: f64,
 }
 
 impl Default for ClockConfig {
     fn default() -> Self {
-        Self { rate_hz: 30.0, time_scale: 1.0, overrun_tolerance_s: 0.01, stop_insertion_after_overruns: 3, halt_after_overruns: 30 }
+        Self {
+            rate_hz: 30.0,
+            time_scale: 1.0,
+            overrun_tolerance_s: 0.01,
+            stop_insertion_after_overruns: 3,
+            halt_after_overruns: 30,
+            camera_sync: true,
+            camera_sync_margin_s: 0.003,
+        }
     }
 }
 
@@ -158,9 +172,18 @@ pub struct MotorsConfig {
     /// Largest |goal velocity| the driver sends, in units of 0.229 rpm (the servos' limit).
     #[serde(default = "default_max_units")]
     pub max_velocity_units: u32,
+    /// Resolve positions between encoder ticks: integrate the sent velocity and keep the
+    /// estimate inside the reading's quantisation interval (+-1/2 tick), so that the
+    /// controller's image-flow adaptation does not see the 1.5 mrad steps of the encoder.
+    #[serde(default = "default_true")]
+    pub interpolate_ticks: bool,
     /// Position and speed limits the runner clamps every command to.
     #[serde(default = "default_motor_limits")]
     pub limits: MotorLimits,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_baud() -> u32 {
@@ -345,6 +368,7 @@ impl RobotConfig {
             ("clock.rate_hz", self.clock.rate_hz),
             ("clock.time_scale", self.clock.time_scale),
             ("clock.overrun_tolerance_s", self.clock.overrun_tolerance_s),
+            ("clock.camera_sync_margin_s", self.clock.camera_sync_margin_s),
             ("goal.time_limit_s", self.goal.time_limit_s),
             ("safety.max_insertion_speed_m_s", self.safety.max_insertion_speed_m_s),
             ("safety.stop_insertion_energy_j", self.safety.stop_insertion_energy_j),

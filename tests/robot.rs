@@ -1,0 +1,228 @@
+//! The robot path end to end: `endotwin emulate` (the twin behind the real Hyperion,
+//! Dynamixel and MJPEG protocols) and `endotwin robot` against it, on Task 1 shortened, with
+//! the metrics compared to `endotwin run` on the same scenario, seed and depth source.
+//!
+//! The emulated world runs on the wall clock at `--time-scale 0.25` (slow motion, so a loaded
+//! 2-core CI machine keeps up; the robot's `clock.time_scale` matches). Real-time pacing makes
+//! the robot side nondeterministic, and the hardware path differs from the twin's ideal
+//! devices in three ways: servo velocity resolution (0.229 rpm = 0.024 rad/s at the pulleys,
+//! comparable to the controller's deflection commands), camera latency (the robot sees the
+//! newest frame, 0 to 1 period old, through JPEG), and FBG decimation (the newest acquisition
+//! per step instead of all of them). The tolerances below are therefore bounds on physical
+//! consistency (where the scope ends up, how hard it pushed) rather than on the path taken;
+//! each states its measured value in the report and in the assertion message.
+//!
+//! Processes are torn down on every exit path (a guard kills them on panic).
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_endotwin");
+const TIME_SCALE: &str = "0.25";
+
+/// Kills the children it holds when dropped (test failure or success alike).
+struct Guard(Vec<(String, Child)>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for (name, c) in self.0.iter_mut() {
+            if let Ok(None) = c.try_wait() {
+                let _ = c.kill();
+                let _ = c.wait();
+                eprintln!("killed {name}");
+            }
+        }
+    }
+}
+
+fn wait_exit(c: &mut Child, timeout: Duration, what: &str) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(s) = c.try_wait().expect("try_wait") {
+            return s;
+        }
+        if t0.elapsed() > timeout {
+            let _ = c.kill();
+            let _ = c.wait();
+            panic!("{what} did not finish within {} s", timeout.as_secs());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn json(p: &Path) -> Value {
+    let t = fs::read_to_string(p).unwrap_or_else(|e| panic!("reading {}: {e}", p.display()));
+    serde_json::from_str(&t).unwrap_or_else(|e| panic!("parsing {}: {e}", p.display()))
+}
+
+fn f(v: &Value, path: &str) -> f64 {
+    path.split('.').fold(v, |v, k| &v[k]).as_f64().unwrap_or_else(|| panic!("missing number {path} in {v}"))
+}
+
+fn tail(p: &Path) -> String {
+    let t = fs::read_to_string(p).unwrap_or_default();
+    t.lines().rev().take(30).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n")
+}
+
+/// Task 1 shortened: 40 mm of progress from the start (0.15 m), 30 s, shading depth.
+fn short_task1(dir: &Path) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = fs::read_to_string(root.join("scenarios/task1.toml")).expect("scenarios/task1.toml");
+    assert!(text.contains("time_limit_s = 600.0"), "task1.toml changed: update this test's override");
+    let text = text.replace("time_limit_s = 600.0", "progress_m = 0.19\ntime_limit_s = 30.0") + "\n[depth]\nsource = \"shading\"\n";
+    let p = dir.join("task1-short.toml");
+    fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn robot_against_emulator_matches_the_twin_run() {
+    let dir = std::env::temp_dir().join(format!("endotwin-robot-test-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    let scen = short_task1(&dir);
+    let xdg = std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| dir.display().to_string());
+
+    // 1. The twin run (deterministic): the reference.
+    let run_out = dir.join("run");
+    let st = Command::new(BIN).args(["run"]).arg(&scen).arg("--out").arg(&run_out).env("XDG_RUNTIME_DIR", &xdg).status().expect("endotwin run");
+    assert!(st.success(), "endotwin run failed on the shortened Task 1");
+    let run = json(&run_out.join("metrics.json"));
+    let goal_q3 = f(&run, "encoder_insertion_m");
+
+    // 2. The emulator.
+    let emu_out = dir.join("emu");
+    let stop = dir.join("STOP");
+    let mut guard = Guard(Vec::new());
+    let emu = Command::new(BIN)
+        .args(["emulate"])
+        .arg(&scen)
+        .arg("--out")
+        .arg(&emu_out)
+        .args(["--time-scale", TIME_SCALE, "--duration", "900"])
+        .arg("--stop-file")
+        .arg(&stop)
+        .env("XDG_RUNTIME_DIR", &xdg)
+        .stdout(fs::File::create(dir.join("emulate.log")).unwrap())
+        .stderr(fs::File::create(dir.join("emulate.err")).unwrap())
+        .spawn()
+        .expect("spawning endotwin emulate");
+    guard.0.push(("emulate".into(), emu));
+    let addresses = emu_out.join("addresses.json");
+    let t0 = Instant::now();
+    while !addresses.exists() {
+        if let Ok(Some(s)) = guard.0[0].1.try_wait() {
+            panic!("endotwin emulate exited early ({s}):\n{}", tail(&dir.join("emulate.err")));
+        }
+        assert!(t0.elapsed() < Duration::from_secs(180), "no addresses from endotwin emulate within 180 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let a = json(&addresses);
+    let robot_toml = PathBuf::from(a["robot_toml"].as_str().expect("robot_toml"));
+
+    // 3. The robot against it, to the twin run's final encoder insertion.
+    let rob_out = dir.join("robot");
+    let rob = Command::new(BIN)
+        .args(["robot", "--config"])
+        .arg(&robot_toml)
+        .arg("--out")
+        .arg(&rob_out)
+        .args(["--insertion-goal", &goal_q3.to_string(), "--time-limit", "40"])
+        .stdout(fs::File::create(dir.join("robot.log")).unwrap())
+        .stderr(fs::File::create(dir.join("robot.err")).unwrap())
+        .spawn()
+        .expect("spawning endotwin robot");
+    guard.0.push(("robot".into(), rob));
+    // 40 s of control time at 0.25 x = 160 s of wall time at most, plus connecting.
+    let rs = wait_exit(&mut guard.0[1].1, Duration::from_secs(400), "endotwin robot");
+    fs::write(&stop, b"").unwrap();
+    let es = wait_exit(&mut guard.0[0].1, Duration::from_secs(60), "endotwin emulate");
+    assert!(es.success(), "endotwin emulate failed:\n{}", tail(&dir.join("emulate.err")));
+    assert!(rs.success(), "the robot session failed ({rs}):\n{}\n{}", tail(&dir.join("robot.log")), tail(&dir.join("robot.err")));
+
+    let rob = json(&rob_out.join("metrics.json"));
+    let truth = json(&emu_out.join("truth.json"));
+    let trace = fs::read_to_string(rob_out.join("trace.csv")).unwrap();
+    assert!(!trace.lines().next().unwrap().contains("progress"), "the robot trace has no truth columns");
+    assert_eq!(rob["depth_source"], "shading");
+    assert_eq!(rob["success"], true);
+
+    let figures = [
+        ("T_in (s)", f(&run, "t_in_s"), f(&rob, "t_in_s")),
+        ("final progress (m)", f(&run, "progress_m"), f(&truth, "progress_m")),
+        ("final insertion (m)", f(&run, "insertion_m"), f(&truth, "insertion_m")),
+        ("L_et (mm)", f(&run, "l_et_mm"), f(&truth, "l_et_mm")),
+        ("mean contact force (N)", f(&run, "contact_force_n.mean"), f(&truth, "contact_force_n.mean")),
+        ("max contact force (N)", f(&run, "contact_force_n.max"), f(&truth, "contact_force_n.max")),
+        ("mean bending energy (J)", f(&run, "bending_energy_j.mean"), f(&truth, "bending_energy_j.mean")),
+        ("mean ||e|| (px)", f(&run, "e_px.mean"), f(&rob, "e_px.mean")),
+        ("mean FBG energy (J)", f(&run, "fbg_energy_j.mean"), f(&rob, "fbg_energy_j.mean")),
+        ("max penetration (mm)", f(&run, "max_penetration_mm"), f(&truth, "max_penetration_mm")),
+    ];
+    eprintln!("{:<26} {:>12} {:>12} {:>8}", "figure", "endotwin run", "robot", "ratio");
+    for (name, r, b) in figures {
+        eprintln!("{name:<26} {r:>12.5} {b:>12.5} {:>8.3}", if r != 0.0 { b / r } else { f64::NAN });
+    }
+    eprintln!(
+        "robot clock: {} overruns, max {:.1} ms late; emulator max lag {:.1} ms; robot wall {:.1} s",
+        f(&rob, "clock.overruns"),
+        f(&rob, "clock.max_late_ms"),
+        f(&truth, "max_lag_ms"),
+        f(&rob, "wall_time_s")
+    );
+
+    // Where the scope ended up: the robot stops at the run's final encoder insertion, so the
+    // true progress must agree to within the wheel slip and one step of insertion (5 mm).
+    let dp = (f(&truth, "progress_m") - f(&run, "progress_m")).abs();
+    assert!(dp < 0.005, "final progress differs by {:.1} mm (tolerance 5 mm)", dp * 1e3);
+    // How hard it pushed: the mean contact force within 35 % and the peak within 60 % (the
+    // robot's path differs; the wall it slides along is the same).
+    let (fr, fb) = (f(&run, "contact_force_n.mean"), f(&truth, "contact_force_n.mean"));
+    assert!((fb - fr).abs() <= 0.35 * fr + 0.05, "mean contact force {fb:.3} N vs {fr:.3} N (tolerance 35 %)");
+    let (fr, fb) = (f(&run, "contact_force_n.max"), f(&truth, "contact_force_n.max"));
+    assert!((fb - fr).abs() <= 0.6 * fr + 0.1, "max contact force {fb:.3} N vs {fr:.3} N (tolerance 60 %)");
+    assert!(f(&truth, "max_penetration_mm") <= f(&run, "max_penetration_mm") + 0.5, "penetration within 0.5 mm of the twin run's");
+    // The tip path: within 50 % (exploration length differs with the servos' resolution).
+    let (lr, lb) = (f(&run, "l_et_mm"), f(&truth, "l_et_mm"));
+    assert!((lb - lr).abs() <= 0.5 * lr, "L_et {lb:.0} mm vs {lr:.0} mm (tolerance 50 %)");
+    // Time and image error: the hardware path is slower and less precise, within bounds.
+    let (tr, tb) = (f(&run, "t_in_s"), f(&rob, "t_in_s"));
+    assert!(tb <= 3.0 * tr + 3.0, "T_in {tb:.1} s vs {tr:.1} s (tolerance 3 x + 3 s)");
+    let (er, eb) = (f(&run, "e_px.mean"), f(&rob, "e_px.mean"));
+    assert!(eb <= 3.0 * er + 8.0, "mean ||e|| {eb:.1} px vs {er:.1} px (tolerance 3 x + 8 px)");
+    // The robot's FBG (through the Hyperion protocol and the WDM plan) measures the twin's
+    // true elastic energy of the same session: within 25 % plus 0.5 mJ.
+    let (et, eb) = (f(&truth, "bending_energy_j.mean") + f(&truth, "torsion_energy_j.mean"), f(&rob, "fbg_energy_j.mean"));
+    assert!((eb - et).abs() <= 0.25 * et + 5e-4, "robot FBG energy {eb:.5} J vs the twin's truth {et:.5} J (tolerance 25 % + 0.5 mJ)");
+    drop(guard);
+    let _ = fs::remove_dir_all(&dir);
+}
+
+/// `robot` with a bad configuration fails with one error naming the file, line and field.
+#[test]
+fn bad_robot_config_names_file_line_and_field() {
+    let dir = std::env::temp_dir().join(format!("endotwin-robot-cfg-{}", std::process::id()));
+    fs::create_dir_all(&dir).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = fs::read_to_string(root.join("config/robot.example.toml")).unwrap().replace("baud = 57600", "baud = 57600\nparity = \"even\"");
+    let p = dir.join("robot.toml");
+    fs::write(&p, text).unwrap();
+    let out = Command::new(BIN).args(["robot", "--config"]).arg(&p).stdout(Stdio::null()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("robot.toml:") && err.contains("parity"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one error line: {err}");
+    // An unreachable device is a clear error naming it, not a panic.
+    let text = fs::read_to_string(root.join("config/robot.example.toml")).unwrap().replace("/dev/ttyUSB0", "/nonexistent/ttyX");
+    fs::write(&p, text).unwrap();
+    fs::write(dir.join("fbg-calibration.json"), "not json").unwrap();
+    let out = Command::new(BIN).args(["robot", "--config"]).arg(&p).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("fbg.calibration"), "{err}");
+    let _ = fs::remove_dir_all(&dir);
+}
