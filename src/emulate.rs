@@ -259,7 +259,8 @@ pub fn wdm_calibration(twin_cal: &FbgCalibration, window_nm: f64) -> FbgCalibrat
 
 /// One FBG sample as the instrument reports it: channel `c + 1` = core `c`, peaks of the
 /// gratings found, each scaled onto the WDM plan.
-pub fn peak_frame(s: &endotwin_hal::FbgSample, twin_cal: &FbgCalibration, wdm: &FbgCalibration) -> PeakFrame {
+/// `serial` is the instrument's acquisition counter.
+pub fn peak_frame(s: &endotwin_hal::FbgSample, twin_cal: &FbgCalibration, wdm: &FbgCalibration, serial: u64) -> PeakFrame {
     let nc = s.n_cores;
     let channels = (0..nc)
         .map(|c| {
@@ -274,7 +275,7 @@ pub fn peak_frame(s: &endotwin_hal::FbgSample, twin_cal: &FbgCalibration, wdm: &
         .collect();
     PeakFrame {
         version: endotwin_hal::drivers::hyperion::PEAKS_VERSION,
-        serial_number: s.stamp.seq,
+        serial_number: serial,
         timestamp_s: (s.stamp.t_ns / Stamp::NS_PER_S) as u32,
         timestamp_ns: (s.stamp.t_ns % Stamp::NS_PER_S) as u32,
         channels,
@@ -396,6 +397,27 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         })?
     };
 
+    // The state at t = 0, published before the addresses so that a client finds data at once.
+    let first_frame = Camera::grab(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut initial_fbg = 0;
+    let mut acq_serial = 0u64;
+    let first_sample = FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(sample) = &first_sample {
+        initial_fbg += 1;
+        if let Ok(mut g) = peaks.lock() {
+            *g = Some(peak_frame(sample, &twin_cal, &wdm, acq_serial));
+        }
+    }
+    let st0 = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Ok(mut g) = motors.lock() {
+        for k in 0..3 {
+            g.ticks[k] = units.position_ticks(k, st0.position[k]).round() as i32;
+        }
+    }
+    if let (Some(f), Ok(mut g)) = (&first_frame, frames.lock()) {
+        *g = Some(f.clone());
+    }
+
     // The addresses, the calibration sheet and a robot.toml.
     let cal_path = out.join("fbg-calibration.json");
     write_atomic(&cal_path, &serde_json::to_string_pretty(&wdm)?)?;
@@ -433,16 +455,15 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     let dt_ns = Stamp::ns_from_seconds(s.physics.dt_s).max(1);
     let chunk_ns = dt_ns;
     let frame_period_ns = s.control_period_ns();
-    let mut next_frame_ns = 0u64;
+    let mut next_frame_ns = if first_frame.is_some() { frame_period_ns } else { 0 };
     let launch = Instant::now();
     let mut t0 = Instant::now();
     // Hold at t = 0 (re-publishing the first frame and FBG sample so that drivers can
     // connect) until the first motion command, unless --free-run.
     let mut held = !opts.free_run;
-    let mut first_frame: Option<CameraFrame> = None;
     let mut last_hold_publish = Instant::now() - Duration::from_secs(1);
     let mut rows: Vec<TruthRow> = Vec::new();
-    let mut m = TruthMetrics { scenario: s.name.clone(), seed: s.seed, time_scale: opts.time_scale, ..Default::default() };
+    let mut m = TruthMetrics { scenario: s.name.clone(), seed: s.seed, time_scale: opts.time_scale, frames: first_frame.is_some() as u64, fbg_samples: initial_fbg, ..Default::default() };
     let start_truth = twin.truth();
     m.start_progress_m = start_truth.progress_m;
     let mut active_since_frame = false;
@@ -468,25 +489,13 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
             } else {
                 if last_hold_publish.elapsed() >= Duration::from_secs_f64(frame_period_ns as f64 * 1e-9 / opts.time_scale) {
                     last_hold_publish = Instant::now();
-                    if first_frame.is_none() {
-                        first_frame = Camera::grab(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
-                        m.frames += first_frame.is_some() as u64;
-                        next_frame_ns = frame_period_ns;
-                        if let Some(sample) = FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))? {
-                            m.fbg_samples += 1;
-                            if let Ok(mut g) = peaks.lock() {
-                                *g = Some(peak_frame(&sample, &twin_cal, &wdm));
-                            }
-                        }
-                        let st = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
-                        if let Ok(mut g) = motors.lock() {
-                            for k in 0..3 {
-                                g.ticks[k] = units.position_ticks(k, st.position[k]).round() as i32;
-                            }
-                        }
-                    }
                     if let (Some(f), Ok(mut g)) = (&first_frame, frames.lock()) {
                         *g = Some(f.clone());
+                    }
+                    // The interrogator keeps acquiring the held fibre.
+                    if let (Some(sample), Ok(mut g)) = (&first_sample, peaks.lock()) {
+                        acq_serial += 1;
+                        *g = Some(peak_frame(sample, &twin_cal, &wdm, acq_serial));
                     }
                 }
                 std::thread::sleep(Duration::from_millis(1));
@@ -528,7 +537,8 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         }
         if let Some(sample) = newest {
             if let Ok(mut g) = peaks.lock() {
-                *g = Some(peak_frame(&sample, &twin_cal, &wdm));
+                acq_serial += 1;
+                *g = Some(peak_frame(&sample, &twin_cal, &wdm, acq_serial));
             }
         }
         // Motors: present position and velocity.
