@@ -631,3 +631,47 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     }
     Ok(m)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use endotwin_hal::drivers::hyperion::{decode_peaks, encode_peaks, map_peaks};
+    use endotwin_hal::{CoreSpec, FbgSample};
+
+    #[test]
+    fn wdm_plan_preserves_every_relative_shift_through_the_protocol() {
+        let (nc, ng) = (4, 50);
+        let twin_cal = FbgCalibration {
+            cores: (0..nc).map(|i| CoreSpec { radius_m: if i == 0 { 0.0 } else { 35e-6 }, angle_rad: i as f64 }).collect(),
+            grating_s_m: (0..ng).map(|j| 0.01 * (j as f64 + 0.5)).collect(),
+            base_wavelength_nm: vec![1530.0; nc * ng],
+            photoelastic: 0.22,
+            thermal_per_k: 6.7e-6,
+            spin_rad_per_m: 314.0,
+            sensed_length_m: 0.5,
+            active_length_m: 0.1,
+        };
+        let wdm = wdm_calibration(&twin_cal, 4.0);
+        wdm.validate().unwrap();
+        // Strains of +-1.2e-3 alternating between neighbours (a spun core in a tight bend).
+        let wl: Vec<f64> = (0..nc * ng).map(|i| 1530.0 * (1.0 + 0.78 * 1.2e-3 * if (i / nc) % 2 == 0 { 1.0 } else { -1.0 })).collect();
+        let mut valid = vec![true; nc * ng];
+        valid[7 * nc + 2] = false; // one grating without a peak
+        let s = FbgSample { stamp: Stamp::new(5, 9), n_cores: nc, n_gratings: ng, wavelength_nm: wl.clone(), valid };
+        let f = peak_frame(&s, &twin_cal, &wdm, 42);
+        assert_eq!(f.serial_number, 42);
+        let back = map_peaks(&decode_peaks(&encode_peaks(&f).unwrap()).unwrap(), &wdm, Stamp::default());
+        for j in 0..ng {
+            for c in 0..nc {
+                let i = j * nc + c;
+                if j == 7 && c == 2 {
+                    assert!(!back.usable(j, c));
+                    continue;
+                }
+                let rel_twin = wl[i] / twin_cal.base_wavelength_nm[i] - 1.0;
+                let rel_robot = back.wavelength_nm[i] / wdm.base_wavelength_nm[i] - 1.0;
+                assert!((rel_twin - rel_robot).abs() < 1e-12, "grating {j} core {c}: {rel_twin} vs {rel_robot}");
+            }
+        }
+    }
+}

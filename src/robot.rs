@@ -335,14 +335,12 @@ impl Plant for RobotPlant {
         self.late_ms = late.as_secs_f64() * 1e3;
         self.clock.late_ms.push(self.late_ms, 0.0);
         self.clock.max_late_ms = self.clock.max_late_ms.max(self.late_ms);
-        if late > self.tolerance {
+        let verdict = overrun_verdict(late, self.tolerance, &mut self.consecutive, self.stop_insertion_after, self.halt_after);
+        if verdict != ClockVerdict::OnTime {
             self.clock.overruns += 1;
-            self.consecutive += 1;
             self.clock.max_consecutive_overruns = self.clock.max_consecutive_overruns.max(self.consecutive);
-        } else {
-            self.consecutive = 0;
         }
-        self.inhibit.overrun = self.consecutive >= self.stop_insertion_after;
+        self.inhibit.overrun = matches!(verdict, ClockVerdict::StopInsertion | ClockVerdict::Halt);
         if late > self.period {
             // Re-anchor: the next deadline is one period from now, not in the past.
             self.epoch += late;
@@ -352,7 +350,7 @@ impl Plant for RobotPlant {
         if self.camera_sync {
             self.sync_to_camera(t);
         }
-        if self.consecutive >= self.halt_after {
+        if verdict == ClockVerdict::Halt {
             return Err(PlantError(format!(
                 "real-time clock: {} consecutive overruns (last {:.1} ms late, tolerance {:.1} ms): halting",
                 self.consecutive,
@@ -412,8 +410,7 @@ impl Motors for RobotPlant {
             let mut q = self.q_hat.unwrap_or(st.position);
             for k in 0..3 {
                 let half = 0.5 * endotwin_hal::drivers::dynamixel::units::RAD_PER_TICK * if k == 2 { self.units.wheel_radius_m } else { 1.0 };
-                let pred = q[k] + self.last_sent[k] * dt;
-                q[k] = if st.faults[k].no_response { pred } else { pred.clamp(st.position[k] - half, st.position[k] + half) };
+                q[k] = if st.faults[k].no_response { q[k] + self.last_sent[k] * dt } else { interpolate_tick(q[k], self.last_sent[k], dt, st.position[k], half) };
             }
             self.q_hat = Some(q);
             self.t_state = Some(self.t_now);
@@ -454,10 +451,8 @@ impl RobotPlant {
         // rounding residual is carried to the next step, so the mean velocity is exact and a
         // small command is not lost in the dead band of the rounding.
         for k in 0..3 {
-            let want = self.units.velocity_units(k, v[k]) + self.residual_units[k];
-            let sent = want.round();
-            self.residual_units[k] = if v[k] == 0.0 { 0.0 } else { (want - sent).clamp(-1.0, 1.0) };
-            v[k] = self.units.velocity(k, sent as i32);
+            let sent = sigma_delta(self.units.velocity_units(k, v[k]), &mut self.residual_units[k]);
+            v[k] = self.units.velocity(k, sent);
         }
         self.motors.command(&MotorCommand { stamp: cmd.stamp, velocity: v }).map_err(RobotDeviceError::from)?;
         self.last_sent = v;
@@ -468,6 +463,56 @@ impl RobotPlant {
         self.residual_units = [0.0; 3];
         self.motors.halt().map_err(RobotDeviceError::from)
     }
+}
+
+/// What the overrun policy decides for one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClockVerdict {
+    /// Within the tolerance.
+    OnTime,
+    /// Late, but fewer consecutive overruns than stop insertion.
+    Overrun,
+    /// Enough consecutive overruns to stop insertion.
+    StopInsertion,
+    /// Enough consecutive overruns to halt.
+    Halt,
+}
+
+/// The overrun policy: a step `late` beyond `tolerance` is an overrun; `stop_after`
+/// consecutive ones stop insertion, `halt_after` halt; an on-time step resets the count.
+pub fn overrun_verdict(late: Duration, tolerance: Duration, consecutive: &mut u32, stop_after: u32, halt_after: u32) -> ClockVerdict {
+    if late <= tolerance {
+        *consecutive = 0;
+        return ClockVerdict::OnTime;
+    }
+    *consecutive += 1;
+    if *consecutive >= halt_after {
+        ClockVerdict::Halt
+    } else if *consecutive >= stop_after {
+        ClockVerdict::StopInsertion
+    } else {
+        ClockVerdict::Overrun
+    }
+}
+
+/// Sigma-delta quantisation of a velocity in (fractional) servo units: returns the integer
+/// units to send and carries the rounding residual, so the mean over steps is exact. A zero
+/// request resets the residual (a stop is a stop).
+pub fn sigma_delta(want_units: f64, residual: &mut f64) -> i32 {
+    if want_units == 0.0 {
+        *residual = 0.0;
+        return 0;
+    }
+    let want = want_units + *residual;
+    let sent = want.round();
+    *residual = (want - sent).clamp(-1.0, 1.0);
+    sent as i32
+}
+
+/// Sub-tick position: the previous estimate advanced by the sent velocity over `dt_s`, kept
+/// within `half_tick` of the encoder `reading` (where the true position must lie).
+pub fn interpolate_tick(q_hat: f64, sent: f64, dt_s: f64, reading: f64, half_tick: f64) -> f64 {
+    (q_hat + sent * dt_s).clamp(reading - half_tick, reading + half_tick)
 }
 
 /// The hook for recording a robot session (the rerun recording of src/record.rs plugs in
@@ -759,4 +804,50 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     }
     result.context("the robot session failed (motors halted; trace and metrics written)")?;
     Ok(RobotResult { metrics: m, trace })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrun_policy_stops_insertion_then_halts_and_resets_when_on_time() {
+        let (tol, late, ok) = (Duration::from_millis(10), Duration::from_millis(25), Duration::from_millis(2));
+        let mut c = 0;
+        let v: Vec<ClockVerdict> = (0..5).map(|_| overrun_verdict(late, tol, &mut c, 2, 4)).collect();
+        assert_eq!(v, [ClockVerdict::Overrun, ClockVerdict::StopInsertion, ClockVerdict::StopInsertion, ClockVerdict::Halt, ClockVerdict::Halt]);
+        assert_eq!(overrun_verdict(ok, tol, &mut c, 2, 4), ClockVerdict::OnTime);
+        assert_eq!(c, 0);
+        assert_eq!(overrun_verdict(late, tol, &mut c, 2, 4), ClockVerdict::Overrun);
+    }
+
+    #[test]
+    fn sigma_delta_keeps_the_mean_and_has_no_dead_band() {
+        // 0.3 units: plain rounding sends 0 forever; sigma-delta sends 1 in about 3 of 10.
+        let mut r = 0.0;
+        let sent: Vec<i32> = (0..100).map(|_| sigma_delta(0.3, &mut r)).collect();
+        let mean = sent.iter().sum::<i32>() as f64 / 100.0;
+        assert!((mean - 0.3).abs() <= 0.01, "mean {mean}");
+        assert!(sent.iter().all(|&u| u == 0 || u == 1));
+        assert_eq!(sigma_delta(0.0, &mut r), 0);
+        assert_eq!(r, 0.0, "a stop resets the residual");
+        let mut r = 0.0;
+        assert_eq!(sigma_delta(-62.4, &mut r), -62);
+    }
+
+    #[test]
+    fn tick_interpolation_stays_within_the_reading() {
+        let half = 0.5e-3;
+        // Moving at 0.01 rad/s for 33 ms: +0.33 mrad, inside the reading's interval.
+        let q = interpolate_tick(0.0, 0.01, 0.033, 0.0, half);
+        assert!((q - 0.00033).abs() < 1e-12);
+        // A stalled motor: the prediction runs ahead and is pulled back to the reading.
+        let mut q = 0.0;
+        for _ in 0..10 {
+            q = interpolate_tick(q, 0.5, 0.033, 0.0, half);
+        }
+        assert!((q - half).abs() < 1e-12);
+        // A jump in the reading (a disturbance) is followed at once.
+        assert!((interpolate_tick(0.0, 0.0, 0.033, 0.01, half) - (0.01 - half)).abs() < 1e-12);
+    }
 }
