@@ -310,7 +310,8 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
             ids: a.dynamixel_ids,
             wheel_radius_m: a.wheel_radius_m,
             zero_ticks: Some(a.zero_ticks),
-            timeout_s: 0.05,
+            // Generous for a pseudo-terminal on a shared machine (a real bus answers in ~2 ms).
+            timeout_s: 0.2,
             max_velocity_units: 1023,
             interpolate_ticks: true,
             limits: s.motors.clone(),

@@ -154,6 +154,7 @@ pub struct RobotPlant {
     units: Units,
     residual_units: [f64; 3],
     interpolate: bool,
+    last_state: Option<MotorState>,
     q_hat: Option<[f64; 3]>,
     t_now: Stamp,
     t_state: Option<Stamp>,
@@ -256,6 +257,7 @@ impl RobotPlant {
             units: Units { wheel_radius_m: cfg.motors.wheel_radius_m, zero_ticks: [0; 3] },
             residual_units: [0.0; 3],
             interpolate: cfg.motors.interpolate_ticks,
+            last_state: None,
             q_hat: None,
             t_now: Stamp::default(),
             t_state: None,
@@ -428,14 +430,33 @@ impl Motors for RobotPlant {
 
 impl RobotPlant {
     fn read_state(&mut self) -> Result<MotorState, RobotDeviceError> {
-        match self.motors.state() {
+        let r = match self.motors.state() {
             Err(e) if matches!(e.kind(), ErrorKind::Timeout | ErrorKind::Protocol) => {
-                // One retry (a lost status packet); a second failure ends the session.
+                // One retry (a lost status packet).
                 self.motor_retries += 1;
                 tracing::warn!("motors: {e}; retrying once");
-                self.motors.state().map_err(RobotDeviceError::from)
+                self.motors.state()
             }
-            r => r.map_err(RobotDeviceError::from),
+            r => r,
+        };
+        match r {
+            Ok(st) => {
+                self.last_state = Some(st.clone());
+                Ok(st)
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::Timeout) && self.last_state.is_some() => {
+                // No servo answered twice: every axis is flagged `no_response` (the controller
+                // stops, the supervisor halts after `safety.max_missed_motor_reads` steps); the
+                // positions are the last read, never presented as fresh.
+                self.last_error = Some(e.to_string());
+                let mut st = self.last_state.clone().expect("checked");
+                st.velocity = [0.0; 3];
+                for f in st.faults.iter_mut() {
+                    f.no_response = true;
+                }
+                Ok(st)
+            }
+            Err(e) => Err(RobotDeviceError::from(e)),
         }
     }
     fn command_inner(&mut self, cmd: &MotorCommand) -> Result<(), RobotDeviceError> {
@@ -582,6 +603,8 @@ pub struct RobotMetrics {
     pub fbg_errors: u64,
     /// Motor reads retried.
     pub motor_retries: u64,
+    /// Steps in which a servo did not answer (ridden through up to the safety limit).
+    pub missed_motor_reads: u64,
     /// The real-time clock's counters.
     pub clock: ClockStats,
     /// Control seconds per wall-clock second configured.
@@ -686,6 +709,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     let mut since_frame_s = 0.0;
     let mut prev_q3: Option<f64> = None;
     let mut fallbacks = 0;
+    let mut missed_reads = 0u32;
     let mut recorder = opts.recorder.take();
     let mut record_error: Option<String> = None;
     let wall = Instant::now();
@@ -738,8 +762,13 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         if stop.load(Ordering::SeqCst) {
             return Flow::Stop { success: false, reason: "stopped by the operator (signal)".into() };
         }
-        if let Some(k) = st.faults.iter().position(|f| f.any()) {
+        if let Some(k) = st.faults.iter().position(|f| f.any() && !f.no_response) {
             return Flow::Stop { success: false, reason: format!("safety: motor q{} fault {:?}", k + 1, st.faults[k]) };
+        }
+        missed_reads = if st.faults.iter().any(|f| f.no_response) { missed_reads + 1 } else { 0 };
+        m.missed_motor_reads += (missed_reads > 0) as u64;
+        if missed_reads > safety.max_missed_motor_reads {
+            return Flow::Stop { success: false, reason: format!("safety: a servo did not answer in {missed_reads} consecutive steps") };
         }
         for k in 0..3 {
             if st.position[k] < limits.position_min[k] - safety.position_margin || st.position[k] > limits.position_max[k] + safety.position_margin {

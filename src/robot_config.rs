@@ -133,6 +133,9 @@ pub struct RobotSafety {
     pub fbg_timeout_s: f64,
     /// A motor position this far beyond its limit (rad or m) halts the session.
     pub position_margin: f64,
+    /// Consecutive steps in which a servo did not answer before the session halts (a
+    /// hardware fault halts at once).
+    pub max_missed_motor_reads: u32,
 }
 
 impl Default for RobotSafety {
@@ -145,6 +148,7 @@ impl Default for RobotSafety {
             lost_lumen_timeout_s: 10.0,
             fbg_timeout_s: 1.0,
             position_margin: 0.05,
+            max_missed_motor_reads: 3,
         }
     }
 }
