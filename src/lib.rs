@@ -9,12 +9,15 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`record`]: rerun recordings (`--rrd`) and [`record_twin`], the twin's side of them.
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
 pub mod metrics;
+pub mod record;
+pub mod record_twin;
 pub mod runner;
 pub mod scenario;
 pub mod twin_run;

@@ -57,9 +57,19 @@ enum Command {
         /// Output folder for trace.csv and metrics.json.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write a rerun recording (.rrd) of the run: truth and estimates side by side (open
+        /// it with `endotwin view FILE`).
+        #[arg(long, value_name = "FILE")]
+        rrd: Option<PathBuf>,
         /// Print the metrics as JSON instead of a summary.
         #[arg(long)]
         json: bool,
+    },
+    /// Open a recording (.rrd) in the rerun viewer of the matching version, or say how to
+    /// install one.
+    View {
+        /// The recording.
+        file: PathBuf,
     },
     /// Validate the twin against analytic mechanics or the FBG reconstruction against truth.
     Validate {
@@ -191,7 +201,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             print!("{}", Scenario::defaults_toml());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Run { scenario, method, seed, depth, out, json } => {
+        Command::Run { scenario, method, seed, depth, out, rrd, json } => {
             let (s, base) = load(&scenario)?;
             let opts = RunOptions {
                 method: method.map(|m| match m {
@@ -204,6 +214,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     DepthArg::Oracle => DepthSource::Oracle,
                 }),
                 out: out.clone(),
+                rrd: rrd.clone(),
             };
             let r = twin_run::run_scenario(&s, &base, &opts)?;
             let m = &r.metrics;
@@ -221,9 +232,13 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 if let Some(o) = &out {
                     println!("  wrote             {}/trace.csv, {}/metrics.json", o.display(), o.display());
                 }
+                if let (Some(p), Some(st)) = (&rrd, &r.recording) {
+                    println!("  recording         {} ({:.1} MB, {:.1} MB per simulated minute)", p.display(), st.bytes as f64 * 1e-6, st.mb_per_sim_minute());
+                }
             }
             Ok(if m.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
+        Command::View { file } => Ok(ExitCode::from(endotwin::record::view(&file)?)),
         Command::Validate { what: ValidateWhat::Physics, json, .. } => {
             let checks = endotwin_sim::validate_physics::run();
             let ok = checks.iter().all(|c| c.pass);

@@ -59,6 +59,8 @@ pub struct RunOptions {
     pub depth: Option<DepthSource>,
     /// `--out`: folder for `trace.csv` and `metrics.json`.
     pub out: Option<PathBuf>,
+    /// `--rrd`: write a rerun recording of the run to this file.
+    pub rrd: Option<PathBuf>,
 }
 
 /// Applies the command-line overrides to a scenario.
@@ -195,6 +197,8 @@ pub struct RunResult {
     pub metrics: Metrics,
     /// The trace (CSV text), kept in memory too for tests.
     pub trace: String,
+    /// The recording's figures, when `--rrd` was given.
+    pub recording: Option<crate::record::RecordingStats>,
 }
 
 /// Runs a scenario in the twin. Writes `trace.csv` and `metrics.json` into `opts.out` if
@@ -225,9 +229,16 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     let mut fallbacks = 0u64;
     let deep_fraction = s.controller.roi.deep_fraction;
     let safety = s.safety.clone();
+    // The recording (if any) is flushed and finalised on every exit path (its Drop).
+    let mut recorder = opts.rrd.as_deref().map(|p| crate::record_twin::open(p, &s, &twin, &nav, &nav_depth_name(&s))).transpose()?;
+    let mut record_error: Option<anyhow::Error> = None;
     let wall = Instant::now();
     let summary = run_loop(&mut twin, &mut nav, &cfg, |twin, r| {
         let truth = twin.truth();
+        if let (Some(rec), None) = (recorder.as_mut(), record_error.as_ref()) {
+            let view = crate::record_twin::truth_view(&truth, twin.camera_truth(), r.frame.camera.as_ref());
+            record_error = rec.log_step(r, Some(&view)).err();
+        }
         trace.push_str(&trace_row(r, &truth));
         trace.push('\n');
         let t = &r.step.telemetry;
@@ -295,6 +306,21 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         Flow::Continue
     });
     let wall_s = wall.elapsed().as_secs_f64();
+    let recording = match recorder.take() {
+        Some(rec) => {
+            let outcome = match &summary {
+                Ok(sm) => format!("{}: {}", if sm.success { "success" } else { "failed" }, sm.reason),
+                Err(e) => format!("error: {e}"),
+            };
+            let path = rec.path().to_path_buf();
+            let stats = rec.finish(&outcome)?;
+            if let Some(e) = record_error {
+                return Err(e.context(format!("writing the recording {}", path.display())));
+            }
+            Some(stats)
+        }
+        None => None,
+    };
     let summary = summary.context("the navigation loop failed")?;
     metrics.success = summary.success;
     metrics.reason = summary.reason.clone();
@@ -310,7 +336,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     if let Some(out) = &opts.out {
         write_outputs(out, &trace, &metrics)?;
     }
-    Ok(RunResult { metrics, trace })
+    Ok(RunResult { metrics, trace, recording })
 }
 
 fn nav_depth_name(s: &Scenario) -> String {

@@ -41,3 +41,14 @@ fn the_check_would_catch_a_violation() {
     let names = crate_names(&tree("endotwin-sim"));
     assert!(names.iter().any(|n| n == "rapier3d"));
 }
+
+#[test]
+fn only_the_root_package_records() {
+    // Rerun (the recordings) is a dependency of the root package only.
+    let sim = crate_names(&tree("endotwin-sim"));
+    for forbidden in ["rerun", "re_sdk"] {
+        assert!(!sim.iter().any(|n| n == forbidden), "endotwin-sim depends on {forbidden}");
+    }
+    let root = crate_names(&tree("endotwin"));
+    assert!(root.iter().any(|n| n == "rerun"), "sanity: the root package's tree lists rerun");
+}

@@ -220,6 +220,8 @@ pub struct Step {
     pub roi: Option<Roi>,
     /// The depth map estimated this step, if any.
     pub depth: Option<DepthMap>,
+    /// The shape estimate used this step (the FBG reconstruction, or the caller's), if any.
+    pub shape: Option<ShapeEstimate>,
 }
 
 /// The navigation controller.
@@ -327,6 +329,7 @@ impl Navigator {
         let mut step = self.control(frame.stamp, &frame.motors, obs, shape, tel);
         step.roi = roi_out;
         step.depth = depth_out;
+        step.shape = shape.cloned();
         step
     }
 
@@ -335,7 +338,9 @@ impl Navigator {
     /// synthetic plants and for feature sources other than the depth ROI.
     pub fn step_feature(&mut self, stamp: Stamp, motors: &MotorState, obs: Option<FeatureObservation>, shape: Option<&ShapeEstimate>) -> Step {
         let tel = Telemetry { depth_source: self.depth.name().to_string(), ..Default::default() };
-        self.control(stamp, motors, obs, shape, tel)
+        let mut step = self.control(stamp, motors, obs, shape, tel);
+        step.shape = shape.cloned();
+        step
     }
 
     fn control(&mut self, stamp: Stamp, motors: &MotorState, obs: Option<FeatureObservation>, shape: Option<&ShapeEstimate>, mut tel: Telemetry) -> Step {
@@ -528,7 +533,7 @@ impl Navigator {
         self.state.last_command = clamped;
         self.state.last_stamp = Some(stamp);
         self.state.steps += 1;
-        Step { command: MotorCommand { stamp, velocity: clamped }, telemetry: tel, roi: None, depth: None }
+        Step { command: MotorCommand { stamp, velocity: clamped }, telemetry: tel, roi: None, depth: None, shape: None }
     }
 
     /// The insertion policy's speed scale g(|e_n|) (see [`crate::params::InsertionPolicy`]).
