@@ -325,16 +325,18 @@ impl Recorder {
         };
         rec.log_static("plots/e_px", &series(&["e_u (px)", "e_v (px)", "|e| (px)"], &[RED, GREEN, BLUE]))?;
         rec.log_static("plots/e_norm", &series(&["e_u (norm.)", "e_v (norm.)", "|e| (norm.)"], &[RED, GREEN, BLUE]))?;
-        rec.log_static("plots/energy/truth", &series(&["bending, truth (J)", "torsion, truth (J)"], &[GREEN, [20, 120, 40, 255]]))?;
         rec.log_static("plots/energy/fbg", &series(&["bending, FBG (J)", "torsion, FBG (J)"], &[ORANGE, [170, 90, 0, 255]]))?;
         rec.log_static("plots/energy/predicted", &series(&["total, predicted one step earlier (J)"], &[[160, 60, 200, 255]]))?;
         for (what, unit_rot, unit_ins) in [("q", "rad", "m"), ("qdot", "rad/s", "m/s"), ("command", "rad/s", "m/s")] {
             rec.log_static(format!("plots/{what}/deflection"), &series(&[&format!("{what}1 ({unit_rot})"), &format!("{what}2 ({unit_rot})")], &[RED, GREEN]))?;
             rec.log_static(format!("plots/{what}/insertion"), &series(&[&format!("{what}3 ({unit_ins})")], &[BLUE]))?;
         }
-        rec.log_static("plots/contact/force_n", &series(&["max wall contact force (N)"], &[RED]))?;
-        rec.log_static("plots/contact/penetration_mm", &series(&["max penetration (mm)"], &[ORANGE]))?;
-        rec.log_static("plots/progress_m", &series(&["progress (m)"], &[GREEN]))?;
+        if self.setup.with_truth {
+            rec.log_static("plots/energy/truth", &series(&["bending, truth (J)", "torsion, truth (J)"], &[GREEN, [20, 120, 40, 255]]))?;
+            rec.log_static("plots/contact/force_n", &series(&["max wall contact force (N)"], &[RED]))?;
+            rec.log_static("plots/contact/penetration_mm", &series(&["max penetration (mm)"], &[ORANGE]))?;
+            rec.log_static("plots/progress_m", &series(&["progress (m)"], &[GREEN]))?;
+        }
         rec.log_static("plots/shape_flow_error", &series(&["|shape flow error| (1/(m s))"], &[ORANGE]))?;
         Ok(())
     }

@@ -79,7 +79,8 @@ fn short_run_records_the_layout_and_both_timelines() {
     assert!(steps > 30, "a few seconds of simulated time: {steps} steps");
     assert_eq!(rrd.entities["/world/camera/image"], steps, "one image per step");
     assert_eq!(rrd.entities["/world/camera/depth/truth"], steps, "one true depth map per step");
-    assert_eq!(rrd.entities["/plots/q/insertion"], steps, "one encoder sample per step");
+    // (+ 1: the series' static style row.)
+    assert_eq!(rrd.entities["/plots/q/insertion"], steps + 1, "one encoder sample per step");
     assert_eq!(rrd.entities["/world/scope/truth"], steps);
     let st = r.recording.expect("recording figures");
     assert_eq!(st.steps as usize, steps);
@@ -95,6 +96,7 @@ fn a_failed_run_leaves_a_complete_recording() {
     assert!(!r.metrics.success);
     assert!(rrd.entities.contains_key("/events"), "the outcome is logged");
     assert!(rrd.entities.contains_key("/world/camera/image"));
-    assert_eq!(rrd.entities["/plots/q/insertion"], r.metrics.steps as usize, "every step up to the failure is in the file");
+    assert_eq!(rrd.entities["/world/camera/image"], r.metrics.steps as usize, "every step up to the failure is in the file");
+    assert_eq!(rrd.entities["/plots/q/insertion"], r.metrics.steps as usize + 1, "every step (and the static style row)");
     let _ = std::fs::remove_file(&file);
 }
