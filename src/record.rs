@@ -16,8 +16,8 @@
 //! | `world/scope/fbg` | `LineStrips3D`, orange: the FBG reconstruction placed at the fibre's base pose | controller |
 //! | `world/camera` | `Transform3D` (truth in the twin, the FBG tip frame on the robot) + `Pinhole` | both |
 //! | `world/camera/image` | `EncodedImage` (JPEG) | camera |
-//! | `world/camera/depth/truth` | `DepthImage` u16, 0.1 mm units (ray distance) | truth |
-//! | `world/camera/depth/vden` | `DepthImage` u16: the estimator's map (named by its `depth_source` property) | controller |
+//! | `world/camera/depth/truth` | `EncodedDepthImage`, 16-bit PNG, 0.1 mm units (ray distance) | truth |
+//! | `world/camera/depth/vden` | `EncodedDepthImage`, 16-bit PNG: the estimator's map (metric: 0.1 mm; relative: normalised per frame), named by its `depth_source` property | controller |
 //! | `world/camera/roi/current` | `LineStrips2D`, blue: the contour of Omega | controller |
 //! | `world/camera/roi/centroid` | `Points2D`, blue: the ROI centre of mass p | controller |
 //! | `world/camera/roi/feature` | `Points2D`, cyan: the smoothed feature y | controller |
@@ -258,6 +258,22 @@ pub fn depth_to_u16(values: &[f32], metric: bool) -> (Vec<u8>, f32) {
     (out, RELATIVE_DEPTH_FULL_SCALE)
 }
 
+/// A u16 depth image (little-endian samples) as a lossless 16-bit greyscale PNG
+/// `EncodedDepthImage` (about a third of the raw size for the twin's smooth depth maps).
+fn depth_png(le: &[u8], w: u32, h: u32, meter: f32) -> Result<rerun::EncodedDepthImage> {
+    let be: Vec<u8> = le.chunks_exact(2).flat_map(|c| [c[1], c[0]]).collect();
+    let mut out = Vec::with_capacity(be.len() / 2);
+    {
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        let mut wr = enc.write_header().context("encoding a depth PNG")?;
+        wr.write_image_data(&be).context("encoding a depth PNG")?;
+        wr.finish().context("encoding a depth PNG")?;
+    }
+    Ok(rerun::EncodedDepthImage::new(out).with_media_type(rerun::MediaType::png()).with_meter(meter))
+}
+
 /// Nearest-neighbour resampling of a little-endian u16 image from `sw x sh` to `dw x dh`.
 fn resample_nearest_u16(src: &[u8], sw: u32, sh: u32, dw: u32, dh: u32) -> Vec<u8> {
     let mut out = Vec::with_capacity(dw as usize * dh as usize * 2);
@@ -392,7 +408,7 @@ impl Recorder {
             if let Some(d) = truth.and_then(|t| t.depth_m) {
                 if d.len() == cam.width as usize * cam.height as usize {
                     let (bytes, meter) = depth_to_u16(d, true);
-                    self.rec.log("world/camera/depth/truth", &rerun::DepthImage::from_gray16(bytes, [cam.width, cam.height]).with_meter(meter))?;
+                    self.rec.log("world/camera/depth/truth", &depth_png(&bytes, cam.width, cam.height, meter)?)?;
                 }
             }
         }
@@ -483,7 +499,7 @@ impl Recorder {
         // so that it lines up with the pinhole and the ROI overlays (the ROI is scaled alike).
         let (w, h) = cam.map(|c| (c.width, c.height)).unwrap_or((d.width, d.height));
         let bytes = if (w, h) == (d.width, d.height) { bytes } else { resample_nearest_u16(&bytes, d.width, d.height, w, h) };
-        let img = rerun::DepthImage::from_gray16(bytes, [w, h]).with_meter(meter);
+        let img = depth_png(&bytes, w, h, meter)?;
         self.rec.log("world/camera/depth/vden", &img)?;
         Ok(())
     }
