@@ -309,6 +309,9 @@ impl Recorder {
             // `--rrd` was asked for explicitly: the RERUN environment variable must not turn it off.
             .enabled(true)
             .with_blueprint(blueprint(&setup))
+            // Larger chunks than the default 200 ms batches: per-chunk metadata otherwise
+            // doubles the file at the twin's logging rate (about 1 x real time).
+            .batcher_config(rerun::log::ChunkBatcherConfig { flush_tick: std::time::Duration::from_secs(5), flush_num_bytes: 8 << 20, ..Default::default() })
             .save(path)
             .with_context(|| format!("creating the recording {}", path.display()))?;
         rec.set_log_time_enabled(false);
