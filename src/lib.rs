@@ -11,6 +11,7 @@
 //! * [`bench`]: speed measurements.
 //! * [`emulate`]: the twin behind the devices' real protocols (`endotwin emulate`).
 //! * [`robot`], [`robot_config`]: the physical robot's session (`endotwin robot`).
+//! * [`record`]: rerun recordings (`--rrd`) and [`record_twin`], the twin's side of them.
 
 
 #![warn(missing_docs)]
@@ -20,6 +21,8 @@ pub mod emulate;
 pub mod metrics;
 pub mod robot;
 pub mod robot_config;
+pub mod record;
+pub mod record_twin;
 pub mod runner;
 pub mod scenario;
 pub mod twin_run;
