@@ -9,12 +9,15 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7.
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod experiment;
 pub mod metrics;
+pub mod plots;
 pub mod runner;
 pub mod scenario;
 pub mod twin_run;

@@ -29,6 +29,16 @@ enum MethodArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum MethodsArg {
+    /// Both methods (the comparison).
+    Both,
+    /// Planning only.
+    Planning,
+    /// No-planning only.
+    NoPlanning,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum DepthArg {
     /// The VDEN network (ONNX Runtime).
     Vden,
@@ -60,6 +70,40 @@ enum Command {
         /// Print the metrics as JSON instead of a summary.
         #[arg(long)]
         json: bool,
+    },
+    /// The paper's Table I in the twin: each task x method over seeded, randomised trials;
+    /// writes table.md, results.csv, results.json and fig7.png to --out.
+    Experiment {
+        /// Tasks, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        tasks: Vec<u32>,
+        /// Trials per task and method.
+        #[arg(long, default_value_t = 8)]
+        trials: usize,
+        /// Parallel trials (default: the number of CPUs).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Which methods.
+        #[arg(long, value_enum, default_value = "both")]
+        method: MethodsArg,
+        /// Depth source for every trial (default: each scenario's).
+        #[arg(long, value_enum)]
+        depth: Option<DepthArg>,
+        /// Experiment seed (root of every trial's randomisation).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Folder with task1.toml .. task3.toml.
+        #[arg(long, default_value = "scenarios")]
+        scenarios: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Quick check only: goal = initial insertion + this advance (m), marked in the outputs.
+        #[arg(long)]
+        goal_advance_m: Option<f64>,
+        /// Time limit override, simulated seconds.
+        #[arg(long)]
+        time_limit_s: Option<f64>,
     },
     /// Validate the twin against analytic mechanics or the FBG reconstruction against truth.
     Validate {
@@ -223,6 +267,33 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 }
             }
             Ok(if m.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Command::Experiment { tasks, trials, jobs, method, depth, seed, scenarios, out, goal_advance_m, time_limit_s } => {
+            let defaults = endotwin::experiment::ExperimentOptions::default();
+            let opts = endotwin::experiment::ExperimentOptions {
+                tasks,
+                trials,
+                jobs: jobs.unwrap_or(defaults.jobs),
+                methods: match method {
+                    MethodsArg::Both => vec![Method::Planning, Method::NoPlanning],
+                    MethodsArg::Planning => vec![Method::Planning],
+                    MethodsArg::NoPlanning => vec![Method::NoPlanning],
+                },
+                depth: depth.map(|d| match d {
+                    DepthArg::Vden => DepthSource::Vden,
+                    DepthArg::Oracle => DepthSource::Oracle,
+                }),
+                seed,
+                scenario_dir: scenarios,
+                out: out.clone(),
+                goal_advance_m,
+                time_limit_s,
+                progress: true,
+            };
+            let report = endotwin::experiment::run(&opts)?;
+            print!("{}", endotwin::experiment::render_table(&report.cells, &report.info));
+            println!("\nwrote {0}/table.md, {0}/results.csv, {0}/results.json, {0}/fig7.png", out.display());
+            Ok(ExitCode::SUCCESS)
         }
         Command::Validate { what: ValidateWhat::Physics, json, .. } => {
             let checks = endotwin_sim::validate_physics::run();

@@ -137,6 +137,9 @@ pub struct EndoscopeConfig {
     pub damping_ratio: f64,
     /// Length of shaft already inserted past the entry at t = 0, in metres.
     pub initial_insertion_m: f64,
+    /// Roll of the scope about its own axis in the insertion drive at t = 0, in radians
+    /// (0: the link frames' d2, the camera's image "down", along gravity).
+    pub initial_roll_rad: f64,
 }
 
 impl Default for EndoscopeConfig {
@@ -152,6 +155,7 @@ impl Default for EndoscopeConfig {
             links: 25,
             damping_ratio: 0.0,
             initial_insertion_m: 0.15,
+            initial_roll_rad: 0.0,
         }
     }
 }

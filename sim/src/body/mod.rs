@@ -239,6 +239,9 @@ impl ScopeBody {
         if !(scope.initial_insertion_m >= 0.0 && scope.initial_insertion_m <= length) {
             return Err(cfg_err("endoscope.initial_insertion_m", format!("must be within 0..={length}")));
         }
+        if !scope.initial_roll_rad.is_finite() {
+            return Err(cfg_err("endoscope.initial_roll_rad", "must be finite"));
+        }
         if !(physics.dt_s > 0.0 && physics.dt_s <= 0.01) {
             return Err(cfg_err("physics.dt_s", format!("must be within (0, 0.01] s, got {}", physics.dt_s)));
         }
@@ -280,7 +283,8 @@ impl ScopeBody {
         let g = Vector3::from(physics.gravity_m_s2);
         let down = if g.norm() > 0.0 { g } else { -Vector3::y() };
         let behind = length - scope.initial_insertion_m;
-        let anchor = frame_along(Vector3::from(p0) - entry_dir * behind, entry_dir, down);
+        let anchor = frame_along(Vector3::from(p0) - entry_dir * behind, entry_dir, down)
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), scope.initial_roll_rad);
         let max_force = wheels::wheel_force_limit_n(wheels);
         let mut rod = Rod::new(params, anchor, BaseMode::Wheels { max_force_n: max_force }, physics.gravity_m_s2, physics.dt_s, physics.solver_iterations as usize);
         for (i, h) in rod.colliders.iter().enumerate() {
