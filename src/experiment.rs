@@ -37,7 +37,8 @@ use crate::twin_run::{self, RunOptions};
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct ExperimentOptions {
-    /// Task numbers (1, 2, 3): `scenarios/task<N>.toml` in `scenario_dir`.
+    /// Task numbers (1, 2, 3): `scenarios/task<N>.toml` in `scenario_dir`, run in this order
+    /// (outputs are sorted by task).
     pub tasks: Vec<u32>,
     /// Trials per task and method.
     pub trials: usize,
@@ -272,8 +273,10 @@ pub struct Cell {
     pub bending_j: MeanStd,
     /// Mean torsion energy per trial, J.
     pub torsion_j: MeanStd,
-    /// Largest contact force per trial, N.
+    /// Largest contact force per trial (one control step), N.
     pub max_contact_n: MeanStd,
+    /// Largest contact force per trial over the safety window, N.
+    pub max_sustained_contact_n: MeanStd,
     /// Why the failed trials ended.
     pub failures: Vec<String>,
 }
@@ -281,7 +284,10 @@ pub struct Cell {
 /// Aggregates trials into cells, in task then method order of `methods`.
 pub fn aggregate(results: &[TrialResult], tasks: &[u32], methods: &[Method]) -> Vec<Cell> {
     let mut cells = Vec::new();
-    for &task in tasks {
+    let mut sorted = tasks.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    for &task in &sorted {
         for m in methods {
             let all: Vec<&TrialResult> = results.iter().filter(|r| r.task == task && r.method == m.name()).collect();
             if all.is_empty() {
@@ -304,6 +310,7 @@ pub fn aggregate(results: &[TrialResult], tasks: &[u32], methods: &[Method]) -> 
                 bending_j: st(&|m| if m.bending_energy_j.samples > 0 { m.bending_energy_j.mean } else { f64::NAN }),
                 torsion_j: st(&|m| if m.torsion_energy_j.samples > 0 { m.torsion_energy_j.mean } else { f64::NAN }),
                 max_contact_n: st(&|m| if m.contact_force_n.samples > 0 { m.contact_force_n.max } else { f64::NAN }),
+                max_sustained_contact_n: st(&|m| if m.contact_force_n.samples > 0 { m.max_sustained_contact_n } else { f64::NAN }),
                 failures: all
                     .iter()
                     .filter(|r| !r.success())
@@ -385,7 +392,7 @@ pub fn render_table(cells: &[Cell], info: &RunInfo) -> String {
          2.4 mm endoscope sensor; the paper does not say on which plane its mm are). E_b and E_t are the twin's true \
          bending and torsion energies, per-trial mean. The paper gives no energy figures in Table I (only Fig. 7).\n"
     );
-    let _ = writeln!(s, "| Task | Method | success | T_in (s) twin | T_in (s) paper | L_et (mm) twin | L_et (mm) paper | ‖e‖ (mm) twin | ‖e‖ (mm) paper | ‖e‖ normalised | E_b (mJ) | E_t (mJ) | max contact (N) |");
+    let _ = writeln!(s, "| Task | Method | success | T_in (s) twin | T_in (s) paper | L_et (mm) twin | L_et (mm) paper | ‖e‖ (mm) twin | ‖e‖ (mm) paper | ‖e‖ normalised | E_b (mJ) | E_t (mJ) | max contact (N): step / over safety window |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for c in cells {
         let p = paper(c.task, &c.method);
@@ -394,7 +401,7 @@ pub fn render_table(cells: &[Cell], info: &RunInfo) -> String {
         let mj = |m: &MeanStd| MeanStd { mean: m.mean * 1e3, std: m.std * 1e3, n: m.n };
         let _ = writeln!(
             s,
-            "| {} | {} | {}/{} | {}{mark} | {} | {}{mark} | {} | {}{mark} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {}/{} | {}{mark} | {} | {}{mark} | {} | {}{mark} | {} | {} | {} | {} | {} / {} |",
             c.task,
             c.method,
             c.successes,
@@ -409,6 +416,7 @@ pub fn render_table(cells: &[Cell], info: &RunInfo) -> String {
             mj(&c.bending_j).fmt(2),
             mj(&c.torsion_j).fmt(3),
             c.max_contact_n.fmt(2),
+            c.max_sustained_contact_n.fmt(2),
         );
     }
     let fails: Vec<&Cell> = cells.iter().filter(|c| !c.failures.is_empty()).collect();
@@ -481,7 +489,7 @@ pub fn claim_section(cells: &[Cell]) -> String {
 }
 
 /// The CSV header of `results.csv`.
-pub const CSV_HEADER: &str = "task,method,trial,seed,initial_insertion_m,initial_roll_rad,wall_friction,light_intensity,light_specular,tendon_slack_m,success,reason,t_in_s,l_et_mm,e_px_mean,e_norm_mean,e_mm_mean,e_mm_std,bending_mean_j,bending_max_j,bending_integral_js,torsion_mean_j,torsion_max_j,torsion_integral_js,fbg_energy_mean_j,shape_flow_error_mean,deep_region_iou_mean,contact_mean_n,contact_max_n,max_penetration_mm,progress_m,goal_m,insertion_m,encoder_insertion_m,mpc_fallbacks,wall_time_s,real_time_factor";
+pub const CSV_HEADER: &str = "task,method,trial,seed,initial_insertion_m,initial_roll_rad,wall_friction,light_intensity,light_specular,tendon_slack_m,success,reason,t_in_s,l_et_mm,e_px_mean,e_norm_mean,e_mm_mean,e_mm_std,bending_mean_j,bending_max_j,bending_integral_js,torsion_mean_j,torsion_max_j,torsion_integral_js,fbg_energy_mean_j,shape_flow_error_mean,deep_region_iou_mean,contact_mean_n,contact_max_n,contact_sustained_max_n,max_penetration_mm,progress_m,goal_m,insertion_m,encoder_insertion_m,mpc_fallbacks,wall_time_s,real_time_factor";
 
 fn csv_escape(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
@@ -497,7 +505,7 @@ pub fn csv_row(r: &TrialResult) -> String {
     let z = &r.randomisation;
     let reason = r.error.clone().unwrap_or_else(|| m.reason.clone());
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.task,
         r.method,
         r.trial,
@@ -527,6 +535,7 @@ pub fn csv_row(r: &TrialResult) -> String {
         m.deep_region_iou.mean,
         m.contact_force_n.mean,
         m.contact_force_n.max,
+        m.max_sustained_contact_n,
         m.max_penetration_mm,
         m.progress_m,
         m.goal_m,
@@ -719,7 +728,10 @@ pub fn write_outputs(out: &Path, report: &ExperimentReport, tasks: &[u32]) -> Re
     w("results.csv", &csv)?;
     w("results.json", &serde_json::to_string_pretty(report)?)?;
     // Fig. 7: the first trial of each task with both methods (as the paper plots one trial).
-    let rows: Vec<crate::plots::Fig7Row> = tasks
+    let mut sorted = tasks.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let rows: Vec<crate::plots::Fig7Row> = sorted
         .iter()
         .map(|&task| {
             let pick = |m: Method| report.trials.iter().filter(|r| r.task == task && r.method == m.name()).min_by_key(|r| r.trial).and_then(|r| r.series.clone());
@@ -757,7 +769,7 @@ mod tests {
 
     #[test]
     fn aggregation_uses_successes_and_the_table_compares_with_the_paper() {
-        let mut r = vec![
+        let r = vec![
             trial(1, Method::Planning, 0, true, 100.0, 0.5, 0.010),
             trial(1, Method::Planning, 1, true, 120.0, 0.7, 0.012),
             trial(1, Method::Planning, 2, false, 600.0, 9.0, 0.5),
@@ -767,7 +779,6 @@ mod tests {
             trial(3, Method::Planning, 0, false, 50.0, 0.2, 0.001),
             trial(3, Method::NoPlanning, 0, false, 40.0, 0.3, 0.002),
         ];
-        r[2].error = None;
         let cells = aggregate(&r, &[1, 3], &[Method::Planning, Method::NoPlanning]);
         assert_eq!(cells.len(), 4);
         let p1 = &cells[0];

@@ -81,6 +81,9 @@ pub struct Metrics {
     pub deep_region_iou: Stat,
     /// Largest wall contact force per step (N), from ground truth.
     pub contact_force_n: Stat,
+    /// Largest contact force averaged over the safety window (`safety.contact_force_window_s`),
+    /// the value the safety limit applies to, in N.
+    pub max_sustained_contact_n: f64,
     /// Largest penetration into the wall over the run, in mm.
     pub max_penetration_mm: f64,
     /// Final progress along the centreline, in m.

@@ -65,8 +65,15 @@ impl Default for GoalConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Largest admissible wall contact force on any link (twin only), in newtons.
+    /// Largest admissible wall contact force on any link (twin only), in newtons, as sustained
+    /// over `contact_force_window_s`.
     pub max_contact_force_n: f64,
+    /// Window over which the contact force is averaged before the limit applies, in seconds
+    /// (0: every control step's value). The twin's per-step force is one 2 ms solver step's
+    /// impulse / dt: in steady contact it scatters by about +-0.7 N from frame to frame with
+    /// isolated single-frame spikes of twice the mean and no change of penetration; a force-limited
+    /// robot likewise acts on a filtered force signal.
+    pub contact_force_window_s: f64,
     /// Largest admissible penetration into the wall (twin only), in metres.
     pub max_penetration_m: f64,
     /// Largest admissible total elastic energy, in joules.
@@ -77,7 +84,7 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { max_contact_force_n: 5.0, max_penetration_m: 0.002, max_elastic_energy_j: 0.5, lost_lumen_timeout_s: 10.0 }
+        Self { max_contact_force_n: 5.0, contact_force_window_s: 0.1, max_penetration_m: 0.002, max_elastic_energy_j: 0.5, lost_lumen_timeout_s: 10.0 }
     }
 }
 
@@ -332,6 +339,9 @@ impl Scenario {
                 return f(name, format!("must be positive, got {v}"));
             }
         }
+        if !(self.safety.contact_force_window_s.is_finite() && self.safety.contact_force_window_s >= 0.0) {
+            return f("safety.contact_force_window_s", format!("must be non-negative and finite, got {}", self.safety.contact_force_window_s));
+        }
         self.controller.validate().map_err(|m| {
             let field = m.split_whitespace().next().unwrap_or("controller").trim_end_matches(':').to_string();
             (field, m)
@@ -402,7 +412,8 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "goal" => "Success criterion and time limit.",
         "goal.time_limit_s" => "Time limit, simulated seconds.",
         "safety" => "Safety supervisor limits; breaking one ends the run as a failure.",
-        "safety.max_contact_force_n" => "Largest wall contact force on any link (twin only), N.",
+        "safety.max_contact_force_n" => "Largest wall contact force on any link (twin only), N, sustained over the window below.",
+        "safety.contact_force_window_s" => "Averaging window of the contact force before its limit applies, s (0 = each step).",
         "safety.max_penetration_m" => "Largest penetration into the wall (twin only), m.",
         "safety.max_elastic_energy_j" => "Largest total elastic energy, J.",
         "safety.lost_lumen_timeout_s" => "Seconds without a lumen after which the run stops safely.",

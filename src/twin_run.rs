@@ -225,6 +225,8 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     let mut fallbacks = 0u64;
     let deep_fraction = s.controller.roi.deep_fraction;
     let safety = s.safety.clone();
+    let force_window = ((safety.contact_force_window_s / dt_s).round() as usize).max(1);
+    let mut recent_force: std::collections::VecDeque<f64> = std::collections::VecDeque::with_capacity(force_window);
     let wall = Instant::now();
     let summary = run_loop(&mut twin, &mut nav, &cfg, |twin, r| {
         let truth = twin.truth();
@@ -279,8 +281,17 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         if !truth.progress_m.is_finite() || !tip.iter().all(|v| v.is_finite()) {
             return Flow::Stop { success: false, reason: "physics produced a non-finite state".into() };
         }
-        if fmax > safety.max_contact_force_n {
-            return Flow::Stop { success: false, reason: format!("safety: contact force {fmax:.2} N > {:.2} N", safety.max_contact_force_n) };
+        if recent_force.len() == force_window {
+            recent_force.pop_front();
+        }
+        recent_force.push_back(fmax);
+        let f_sustained = recent_force.iter().sum::<f64>() / recent_force.len() as f64;
+        metrics.max_sustained_contact_n = metrics.max_sustained_contact_n.max(f_sustained);
+        if f_sustained > safety.max_contact_force_n {
+            return Flow::Stop {
+                success: false,
+                reason: format!("safety: contact force {f_sustained:.2} N over {:.2} s > {:.2} N (this step {fmax:.2} N)", safety.contact_force_window_s, safety.max_contact_force_n),
+            };
         }
         if truth.max_penetration_m > safety.max_penetration_m {
             return Flow::Stop { success: false, reason: format!("safety: penetration {:.2} mm > {:.2} mm", truth.max_penetration_m * 1e3, safety.max_penetration_m * 1e3) };

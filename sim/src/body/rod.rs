@@ -43,6 +43,16 @@ pub const CONTACT_RECYCLE_M: f32 = 0.001;
 /// points per contact plane before solving (the contact truth reads the solved clusters).
 pub const CONTACT_CLUSTERING: bool = true;
 
+/// Velocity gain of the wheel drive's axial joint motor, in N s/m (the force is
+/// gain x (v_target - v), capped at the Coulomb limit mu N).
+///
+/// Below the cap the wheels grip: the shaft must move with the wheel surface. A velocity motor
+/// with a finite gain instead lets a steady axial load F creep the shaft by F / gain: with the
+/// former 1e4 N s/m a 2.5 N elastic reaction pushed the shaft back out at 0.25 mm/s while the
+/// encoder stood still (Task 3: 12 mm in a minute, read as wheel slip). At 1e6 the creep under the
+/// 20 N cap is below 20 um/s; the cap, not the gain, decides when the wheels slip.
+pub const WHEEL_DRIVE_GAIN_N_S_PER_M: f32 = 1.0e6;
+
 /// How the proximal end (s = 0) is held.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BaseMode {
@@ -327,7 +337,7 @@ impl Rod {
         if let (0, BaseMode::Wheels { max_force_n }) = (j, self.base) {
             b = b
                 .motor_model(JointAxis::LinZ, MotorModel::ForceBased)
-                .motor_velocity(JointAxis::LinZ, 0.0, 1.0e4)
+                .motor_velocity(JointAxis::LinZ, 0.0, WHEEL_DRIVE_GAIN_N_S_PER_M)
                 .motor_max_force(JointAxis::LinZ, max_force_n as f32);
         }
         b.build()
@@ -354,7 +364,7 @@ impl Rod {
     /// Sets the target axial speed of the wheel drive, in m/s (only with [`BaseMode::Wheels`]).
     pub fn set_drive_speed(&mut self, v_m_s: f64) {
         if let Some(data) = self.joint_data_mut(0) {
-            data.set_motor_velocity(JointAxis::LinZ, v_m_s as f32, 1.0e4);
+            data.set_motor_velocity(JointAxis::LinZ, v_m_s as f32, WHEEL_DRIVE_GAIN_N_S_PER_M);
         }
     }
 
