@@ -690,7 +690,13 @@ pub fn run(opts: &ExperimentOptions) -> Result<ExperimentReport> {
                 m.reason
             ),
         };
-        overall.println(line);
+        if overall.is_hidden() {
+            if opts.progress {
+                eprintln!("[{}/{total}] {line}", overall.position() + 1);
+            }
+        } else {
+            overall.println(line);
+        }
         overall.inc(1);
         results[i] = Some(r);
     }
