@@ -12,17 +12,20 @@
 //! * [`emulate`]: the twin behind the devices' real protocols (`endotwin emulate`).
 //! * [`robot`], [`robot_config`]: the physical robot's session (`endotwin robot`).
 //! * [`record`]: rerun recordings (`--rrd`) and [`record_twin`], the twin's side of them.
+//! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7.
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
 pub mod emulate;
+pub mod experiment;
 pub mod metrics;
-pub mod robot;
-pub mod robot_config;
+pub mod plots;
 pub mod record;
 pub mod record_twin;
+pub mod robot;
+pub mod robot_config;
 pub mod runner;
 pub mod scenario;
 pub mod twin_run;
