@@ -9,11 +9,13 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`depth_eval`]: VDEN against the renderer's truth on held-out views (`endotwin depth-eval`).
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod depth_eval;
 pub mod metrics;
 pub mod runner;
 pub mod scenario;

@@ -99,10 +99,29 @@ enum Command {
         /// Seed of the poses and noise (default: the scenario's).
         #[arg(long)]
         seed: Option<u64>,
+        /// Randomise lights, material and noise every few frames (VDEN training data).
+        #[arg(long)]
+        randomize: bool,
     },
     /// Phantom tools.
     #[command(subcommand)]
     Phantom(PhantomCmd),
+    /// Evaluate VDEN against the renderer's truth on held-out views of every task (deep-region
+    /// IoU, AbsRel, delta < 1.25, centroid error, FPS of preprocess + inference + ROI).
+    DepthEval {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Frames per task.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// The ONNX model (default: the scenarios' depth.model, assets/vden-small.onnx).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// ONNX Runtime intra-op threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -266,11 +285,21 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Render { scenario, frames, out, seed } => {
+        Command::Render { scenario, frames, out, seed, randomize } => {
             let (s, base) = load(&scenario)?;
             let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base).with_context(|| format!("loading the phantom of {}", scenario.display()))?;
-            let summary = endotwin_sim::dataset::export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
+            let export = if randomize { endotwin_sim::dataset::export_randomized } else { endotwin_sim::dataset::export };
+            let summary = export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::DepthEval { json, frames, model, threads } => {
+            let r = endotwin::depth_eval::run(&endotwin::depth_eval::EvalOptions { frames, model, threads })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{}", r.summary());
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {

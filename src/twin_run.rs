@@ -111,9 +111,10 @@ pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
             twin.set_depth_tap(tap.clone());
             Box::new(OracleDepth { tap })
         }
-        DepthSource::Vden => anyhow::bail!(
-            "depth.source = \"vden\": the VDEN model is not shipped yet (assets/vden-small.onnx); use --depth oracle"
-        ),
+        DepthSource::Vden => {
+            let cfg = crate::depth_eval::vden_config(s, base_dir);
+            Box::new(endotwin_controller::vden::VdenEstimator::load(&cfg).map_err(|e| anyhow::anyhow!("depth.source = \"vden\": {e}"))?)
+        }
     };
     let model = elastic_model(s);
     let sensor = FbgShapeSensor::new(twin.fbg_calibration().clone(), model.clone(), s.shape_sensing.clone())

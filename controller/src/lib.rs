@@ -9,6 +9,7 @@
 //! are the paper's):
 //!
 //! * [`depth`]: a depth map from the endoscope image (VDEN through ONNX Runtime, or an oracle).
+//! * [`vden`]: the VDEN network through ONNX Runtime (preprocessing, model card, inference).
 //! * [`roi`]: the region of interest Omega, the largest 8-connected component of the deepest
 //!   5 % of pixels, its centre of mass p and the continuous image feature y (section II.A).
 //! * [`rbf`]: the Gaussian RBF basis theta(q) of the adaptive networks.
@@ -34,6 +35,7 @@ pub mod rbf;
 pub mod roi;
 pub mod shape;
 pub mod shape_predict;
+pub mod vden;
 
 pub use depth::{DepthError, DepthEstimator, DepthMap};
 pub use navigator::{FeatureObservation, Law, Navigator, NavigatorError, NavigatorState, ShapeSensor, Step, Telemetry};

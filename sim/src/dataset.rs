@@ -15,6 +15,12 @@
 //!   hal `CameraIntrinsics`, fisheye) and `distortion` (`equidistant_fisheye` with k1..k4).
 //! * `summary.json`: the [`DatasetSummary`].
 //!
+//! With `--randomize` ([`export_randomized`]) the appearance changes every
+//! [`APPEARANCE_CHUNK`] frames, drawn from the stream `dataset.appearance`: light count,
+//! offset, intensity, specular weight and exponent, vignetting, the surface material
+//! (silicone or textured mucosa) and the sensor noise; each frame's line in `frames.jsonl`
+//! then carries an `appearance` object with the values used.
+//!
 //! With the pose and intrinsics, a pixel (u, v) with depth d is the world point
 //! `world_from_camera * (d * unproject(u + 0.5, v + 0.5))` (pixel centres), which lies on the
 //! mesh `endotwin phantom export` writes.
@@ -27,7 +33,7 @@ use endotwin_hal::Stamp;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
-use crate::config::{CameraConfig, LightConfig};
+use crate::config::{CameraConfig, LightConfig, Material};
 use crate::phantom::Phantom;
 use crate::render::{lens, AdapterDescription, RenderError, Renderer};
 use crate::rng::SimRng;
@@ -38,6 +44,35 @@ pub const MAX_OFFSET_FRACTION: f64 = 0.5;
 pub const MAX_TILT_DEG: f64 = 35.0;
 /// Depth PNG unit, in metres (0.1 mm).
 pub const DEPTH_UNIT_M: f64 = 1e-4;
+
+/// Frames rendered with one randomised appearance before the next is drawn.
+pub const APPEARANCE_CHUNK: usize = 16;
+
+/// The randomised appearance of a chunk of frames (see [`export_randomized`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Appearance {
+    /// The tip lights.
+    pub lights: LightConfig,
+    /// The surface material.
+    pub material: Material,
+    /// Sensor noise standard deviation (8-bit levels).
+    pub noise_std: f64,
+}
+
+/// Draws one appearance: lights, material and noise, around the scenario's `lights`.
+pub fn random_appearance(lights: &LightConfig, rng: &mut SimRng) -> Appearance {
+    let count = 1 + (rng.uniform() * 4.0).floor().min(3.0) as u32;
+    let l = LightConfig {
+        count,
+        offset_m: rng.range(0.002, 0.006),
+        intensity: lights.intensity * rng.range(0.5, 1.8),
+        specular: rng.range(0.0, 0.7),
+        shininess: rng.range(10.0, 80.0),
+        vignetting: rng.range(0.0, 0.6),
+    };
+    let material = if rng.uniform() < 0.5 { Material::Silicone } else { Material::Mucosa };
+    Appearance { lights: l, material, noise_std: rng.range(0.0, 3.0) }
+}
 
 /// A camera pose on the flythrough.
 #[derive(Debug, Clone, PartialEq)]
@@ -186,6 +221,8 @@ struct FrameJson<'a> {
     camera_convention: &'static str,
     intrinsics: &'a endotwin_hal::CameraIntrinsics,
     distortion: DistortionJson,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    appearance: Option<&'a Appearance>,
 }
 
 fn write_png(path: &Path, width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Result<(), RenderError> {
@@ -212,12 +249,24 @@ pub fn encode_depth_png16(depth_m: &[f32]) -> Vec<u8> {
 /// docs for the layout). Poses use the stream `dataset.poses`, sensor noise `camera.noise`,
 /// both forked from `seed`.
 pub fn export(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize, seed: u64, out: &Path) -> Result<DatasetSummary, RenderError> {
+    export_inner(phantom, camera, lights, frames, seed, out, false)
+}
+
+/// Like [`export`], with the appearance (lights, material, noise) redrawn every
+/// [`APPEARANCE_CHUNK`] frames from the stream `dataset.appearance` (training data for VDEN).
+pub fn export_randomized(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize, seed: u64, out: &Path) -> Result<DatasetSummary, RenderError> {
+    export_inner(phantom, camera, lights, frames, seed, out, true)
+}
+
+fn export_inner(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize, seed: u64, out: &Path, randomize: bool) -> Result<DatasetSummary, RenderError> {
     lens::intrinsics_from_config(camera)?;
     let root = SimRng::new(seed);
     let mut pose_rng = root.fork("dataset.poses");
     let mut noise_rng = root.fork("camera.noise");
+    let mut look_rng = root.fork("dataset.appearance");
     let poses = centreline_poses(phantom, frames, Some(&mut pose_rng))?;
     let mut renderer = Renderer::new(phantom, camera, lights)?;
+    let mut appearance: Option<Appearance> = None;
     let (rgb_dir, depth_dir) = (out.join("rgb"), out.join("depth"));
     for d in [&rgb_dir, &depth_dir] {
         fs::create_dir_all(d).map_err(|e| io_err(d, e))?;
@@ -226,6 +275,13 @@ pub fn export(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, fr
     let mut jsonl = std::io::BufWriter::new(fs::File::create(&jsonl_path).map_err(|e| io_err(&jsonl_path, e))?);
     let period_ns = Stamp::ns_from_seconds(1.0 / camera.fps.max(1e-6));
     for (i, pose) in poses.iter().enumerate() {
+        if randomize && i % APPEARANCE_CHUNK == 0 {
+            let a = random_appearance(lights, &mut look_rng);
+            let mut p = phantom.clone();
+            p.material = a.material;
+            renderer = Renderer::new(&p, &CameraConfig { noise_std: a.noise_std, ..camera.clone() }, &a.lights)?;
+            appearance = Some(a);
+        }
         let stamp = Stamp::new(i as u64 * period_ns, i as u64);
         let f = renderer.render(&pose.world_from_camera, stamp, &mut noise_rng)?;
         let (rgb_rel, depth_rel) = (format!("rgb/{i:05}.png"), format!("depth/{i:05}.png"));
@@ -252,6 +308,7 @@ pub fn export(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, fr
             camera_convention: "opencv: x right, y down, z forward; pixel centres at (i + 0.5, j + 0.5)",
             intrinsics: &f.frame.intrinsics,
             distortion: DistortionJson { model: "equidistant_fisheye", k: lens::distortion(&f.frame.intrinsics) },
+            appearance: appearance.as_ref(),
         };
         let line = serde_json::to_string(&rec).map_err(|e| io_err(&jsonl_path, e))?;
         writeln!(jsonl, "{line}").map_err(|e| io_err(&jsonl_path, e))?;
