@@ -37,19 +37,21 @@ pub fn run(which: Which, scenario: &Scenario, base_dir: &Path) -> Result<Value> 
         Which::Loop => {
             let mut s = scenario.clone();
             s.goal.time_limit_s = 20.0;
-            s.depth.source = DepthSource::Oracle;
             let t = Instant::now();
             let r = run_scenario(&s, base_dir, &RunOptions::default())?;
             let wall = t.elapsed().as_secs_f64();
+            let profile = crate::loop_profile::profile(&s, base_dir)?;
             Ok(json!({
                 "scenario": s.name,
-                "depth_source": "oracle (the VDEN model is not shipped yet)",
+                "depth_source": r.metrics.depth_source,
+                "ort_threads": if s.depth.source == DepthSource::Vden { Some(s.depth.threads) } else { None },
                 "method": r.metrics.method,
                 "sim_seconds": r.metrics.steps as f64 / s.camera.fps,
                 "wall_seconds": wall,
                 "real_time_factor": r.metrics.steps as f64 / s.camera.fps / wall,
                 "camera_fps": s.camera.fps,
                 "resolution": [s.camera.width, s.camera.height],
+                "profile": profile,
             }))
         }
     }

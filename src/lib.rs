@@ -9,6 +9,7 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`loop_profile`]: where the closed loop's wall time goes (`endotwin bench loop`).
 //! * [`depth_eval`]: VDEN against the renderer's truth on held-out views (`endotwin depth-eval`).
 
 
@@ -16,6 +17,7 @@
 
 pub mod bench;
 pub mod depth_eval;
+pub mod loop_profile;
 pub mod metrics;
 pub mod runner;
 pub mod scenario;

@@ -85,6 +85,9 @@ enum Command {
         /// Scenario to measure with (default: the built-in Task 3 scenario).
         #[arg(long)]
         scenario: Option<PathBuf>,
+        /// Depth source of `loop` (default: vden).
+        #[arg(long, value_enum)]
+        depth: Option<DepthArg>,
     },
     /// Render a seeded flythrough dataset (rgb/, depth/, frames.jsonl) of a scenario's phantom.
     Render {
@@ -268,10 +271,14 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(if report.pass() { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        Command::Bench { what, json, scenario } => {
-            let (s, base) = match scenario {
+        Command::Bench { what, json, scenario, depth } => {
+            let (mut s, base) = match scenario {
                 Some(p) => load(&p)?,
                 None => (default_task3(), PathBuf::from(".")),
+            };
+            s.depth.source = match depth {
+                Some(DepthArg::Oracle) => DepthSource::Oracle,
+                Some(DepthArg::Vden) | None => DepthSource::Vden,
             };
             let value = endotwin::bench::run(match what {
                 BenchWhat::Physics => endotwin::bench::Which::Physics,

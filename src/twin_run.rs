@@ -104,6 +104,11 @@ pub fn elastic_model(s: &Scenario) -> ElasticModel {
 
 /// Builds the twin and a navigator bound to it (depth source, FBG shape sensor).
 pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
+    build_with(s, base_dir, |d| d)
+}
+
+/// [`build`], with the depth estimator passed through `wrap` first (e.g. to time it).
+pub fn build_with(s: &Scenario, base_dir: &Path, wrap: impl FnOnce(Box<dyn DepthEstimator>) -> Box<dyn DepthEstimator>) -> Result<(Twin, Navigator)> {
     let mut twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
     let depth: Box<dyn DepthEstimator> = match s.depth.source {
         DepthSource::Oracle => {
@@ -116,6 +121,7 @@ pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
             Box::new(endotwin_controller::vden::VdenEstimator::load(&cfg).map_err(|e| anyhow::anyhow!("depth.source = \"vden\": {e}"))?)
         }
     };
+    let depth = wrap(depth);
     let model = elastic_model(s);
     let sensor = FbgShapeSensor::new(twin.fbg_calibration().clone(), model.clone(), s.shape_sensing.clone())
         .context("building the FBG shape sensor from the fibre's calibration")?;
