@@ -15,10 +15,18 @@
 //! 4. A flat map (max - min below `min_contrast` of the range of valid values, or no valid
 //!    pixels) has no lumen: the result is `None`.
 //!
-//! The continuity rule ([`RoiTracker`]) smooths p into the feature y: steps shorter than
-//! `jump_fraction` of the image width are low-pass filtered (y += alpha (p - y)); a longer jump
-//! is held back until it persists for `jump_confirm_frames` consecutive frames (then y snaps to
-//! p), so a single spurious frame cannot throw the servo across the image.
+//! The continuity rule ([`RoiTracker`]) smooths p into the feature y:
+//!
+//! * wrap-around: when Omega wraps round the image centre (a ring or a C seen past a fold),
+//!   its centre of mass falls in the hole; the winding-number test of step 3 detects it and p
+//!   moves onto Omega, so y never points at the wall inside the ring;
+//! * steps shorter than `jump_fraction` of the image width are low-pass filtered
+//!   (y += alpha (p - y));
+//! * a sudden jump (a longer step) is held back until it persists for `jump_confirm_frames`
+//!   consecutive frames, each within `jump_fraction` of the previous candidate (so a jump that
+//!   drifts still confirms), then y snaps to p; a single spurious frame, or candidates
+//!   alternating between two far places, cannot throw the servo across the image;
+//! * a frame without a lumen keeps y and drops any pending jump.
 
 use serde::{Deserialize, Serialize};
 
@@ -410,6 +418,49 @@ mod tests {
         let r = extract(&m, &p, None).unwrap();
         let (x, y) = (r.centroid[0] as usize, r.centroid[1] as usize);
         assert!(r.mask[y * 41 + x], "centroid {:?} must lie on the ring", r.centroid);
+    }
+
+    #[test]
+    fn c_shaped_region_wrapping_round_the_centre_keeps_p_on_the_region() {
+        // A C: three quarters of a ring (the lumen seen wrapping round a fold). Its centre of
+        // mass lies in the open hole; p must move onto the C, next to where the mass is.
+        let m = map(41, 41, |x, y| {
+            let (dx, dy) = (x as f64 - 20.0, y as f64 - 20.0);
+            let r = dx.hypot(dy);
+            if (8.0..11.0).contains(&r) && !(dx > 0.0 && dy.abs() < 6.0) { 5.0 } else { 1.0 + 0.0001 * y as f32 }
+        });
+        let deep = m.values.iter().filter(|&&v| v == 5.0).count();
+        let p = RoiParams { deep_fraction: deep as f64 / (41.0 * 41.0), ..Default::default() };
+        let r = extract(&m, &p, None).unwrap();
+        assert_eq!(r.area, deep, "the C is one 8-connected component");
+        let (x, y) = (r.centroid[0] as usize, r.centroid[1] as usize);
+        assert!(r.mask[y * 41 + x], "centroid {:?} must lie on the C", r.centroid);
+        assert!(r.centroid[0] < 20.0, "the C opens to +x, so its mass (and p) is on the -x side: {:?}", r.centroid);
+    }
+
+    #[test]
+    fn tracker_follows_a_jump_that_persists_even_while_it_drifts() {
+        let p = RoiParams::default();
+        let mut t = RoiTracker::default();
+        t.update(Some([20.0, 50.0]), 100.0, &p);
+        // A real jump to the far side that keeps moving a little each frame.
+        assert_eq!(t.update(Some([80.0, 50.0]), 100.0, &p), TrackEvent::JumpHeld);
+        assert_eq!(t.update(Some([82.0, 51.0]), 100.0, &p), TrackEvent::JumpHeld);
+        assert_eq!(t.update(Some([84.0, 52.0]), 100.0, &p), TrackEvent::JumpAccepted);
+        assert_eq!(t.y.unwrap(), [84.0, 52.0]);
+        // Two alternating spurious jumps never confirm each other.
+        let mut t = RoiTracker::default();
+        t.update(Some([50.0, 50.0]), 100.0, &p);
+        for k in 0..6 {
+            let q = if k % 2 == 0 { [5.0, 50.0] } else { [95.0, 50.0] };
+            assert_eq!(t.update(Some(q), 100.0, &p), TrackEvent::JumpHeld);
+        }
+        assert_eq!(t.y.unwrap(), [50.0, 50.0]);
+        // Losing the lumen drops a pending jump; y is kept.
+        t.update(Some([95.0, 50.0]), 100.0, &p);
+        assert_eq!(t.update(None, 100.0, &p), TrackEvent::Lost);
+        assert!(t.pending.is_none());
+        assert_eq!(t.y.unwrap(), [50.0, 50.0]);
     }
 
     #[test]

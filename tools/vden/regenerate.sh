@@ -35,7 +35,10 @@ out="$D/eval-heldout-s902"
 [ -f "$out/summary.json" ] || "$EN" render tools/vden/heldout_phantom.toml --frames 200 --seed 902 --randomize --out "$out" >/dev/null
 evals+=("heldout_phantom=$out")
 mkdir -p tools/vden/runs
-nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --eval "${evals[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
+nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
   --out tools/vden/runs/vden-small.pt --log tools/vden/runs/train.log
+"$PY" tools/vden/evaluate.py --checkpoint tools/vden/runs/vden-small.pt --eval "${evals[@]}"
 "$PY" tools/vden/export.py --checkpoint tools/vden/runs/vden-small.pt --out assets/vden-small.onnx \
   --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS)"
+# The Rust inference test's fixture (controller/tests/vden_onnx.rs).
+"$PY" tools/vden/make_fixture.py --model assets/vden-small.onnx --image "$D/eval-task3-s901/rgb/00050.png" --out controller/tests/fixtures/vden
