@@ -38,6 +38,8 @@ mkdir -p tools/vden/runs
 nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
   --out tools/vden/runs/vden-small.pt --log tools/vden/runs/train.log
 "$PY" tools/vden/evaluate.py --checkpoint tools/vden/runs/vden-small.pt --eval "${evals[@]}"
+cp tools/vden/runs/train.log assets/vden-small.train.log
+cp tools/vden/runs/vden-small.eval.json assets/vden-small.eval.json
 "$PY" tools/vden/export.py --checkpoint tools/vden/runs/vden-small.pt --out assets/vden-small.onnx \
   --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS)"
 # The Rust inference test's fixture (controller/tests/vden_onnx.rs).
