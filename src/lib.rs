@@ -13,13 +13,17 @@
 //! * [`robot`], [`robot_config`]: the physical robot's session (`endotwin robot`).
 //! * [`record`]: rerun recordings (`--rrd`) and [`record_twin`], the twin's side of them.
 //! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7.
+//! * [`loop_profile`]: where the closed loop's wall time goes (`endotwin bench loop`).
+//! * [`depth_eval`]: VDEN against the renderer's truth on held-out views (`endotwin depth-eval`).
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod depth_eval;
 pub mod emulate;
 pub mod experiment;
+pub mod loop_profile;
 pub mod metrics;
 pub mod plots;
 pub mod record;

@@ -141,6 +141,9 @@ enum Command {
         /// Scenario to measure with (default: the built-in Task 3 scenario).
         #[arg(long)]
         scenario: Option<PathBuf>,
+        /// Depth source of `loop` (default: vden).
+        #[arg(long, value_enum)]
+        depth: Option<DepthArg>,
     },
     /// Render a seeded flythrough dataset (rgb/, depth/, frames.jsonl) of a scenario's phantom.
     Render {
@@ -155,6 +158,9 @@ enum Command {
         /// Seed of the poses and noise (default: the scenario's).
         #[arg(long)]
         seed: Option<u64>,
+        /// Randomise lights, material and noise every few frames (VDEN training data).
+        #[arg(long)]
+        randomize: bool,
     },
     /// Phantom tools.
     #[command(subcommand)]
@@ -212,6 +218,22 @@ enum Command {
         /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// Evaluate VDEN against the renderer's truth on held-out views of every task (deep-region
+    /// IoU, AbsRel, delta < 1.25, centroid error, FPS of preprocess + inference + ROI).
+    DepthEval {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Frames per task.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// The ONNX model (default: the scenarios' depth.model, assets/vden-small.onnx).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// ONNX Runtime intra-op threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
     },
 }
 
@@ -393,10 +415,15 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(if report.pass() { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        Command::Bench { what, json, scenario } => {
-            let (s, base) = match scenario {
+        Command::Bench { what, json, scenario, depth } => {
+            let (mut s, base) = match scenario {
                 Some(p) => load(&p)?,
                 None => (default_task3(), PathBuf::from(".")),
+            };
+            s.depth.source = match depth {
+                Some(DepthArg::Oracle) => DepthSource::Oracle,
+                Some(DepthArg::Shading) => DepthSource::Shading,
+                Some(DepthArg::Vden) | None => DepthSource::Vden,
             };
             let value = endotwin::bench::run(match what {
                 BenchWhat::Physics => endotwin::bench::Which::Physics,
@@ -410,10 +437,11 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Render { scenario, frames, out, seed } => {
+        Command::Render { scenario, frames, out, seed, randomize } => {
             let (s, base) = load(&scenario)?;
             let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base).with_context(|| format!("loading the phantom of {}", scenario.display()))?;
-            let summary = endotwin_sim::dataset::export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
+            let export = if randomize { endotwin_sim::dataset::export_randomized } else { endotwin_sim::dataset::export };
+            let summary = export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -449,6 +477,15 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 println!("  devices           {} frames, {} FBG samples; errors ridden through: camera {}, fbg {}, motor retries {}", m.camera_frames, m.fbg_samples, m.camera_errors, m.fbg_errors, m.motor_retries);
             }
             Ok(if m.success { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Command::DepthEval { json, frames, model, threads } => {
+            let r = endotwin::depth_eval::run(&endotwin::depth_eval::EvalOptions { frames, model, threads })?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print!("{}", r.summary());
+            }
+            Ok(ExitCode::SUCCESS)
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {
             let (s, base) = load(&scenario)?;

@@ -663,11 +663,16 @@ fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
 }
 
 /// The depth estimator named by the configuration (never an oracle).
-pub fn depth_estimator(cfg: &RobotConfig) -> Result<Box<dyn DepthEstimator>> {
+pub fn depth_estimator(cfg: &RobotConfig, base_dir: &Path) -> Result<Box<dyn DepthEstimator>> {
     match cfg.depth.source {
         RobotDepthSource::Shading => Ok(Box::new(ShadingDepth::new(cfg.depth.shading.clone()).context("depth.shading")?)),
-        // The VDEN ONNX estimator (another branch) is wired here when it lands.
-        RobotDepthSource::Vden => anyhow::bail!("depth.source = \"vden\": the VDEN model is not available in this build yet; use depth.source = \"shading\""),
+        RobotDepthSource::Vden => {
+            let vcfg = endotwin_controller::vden::VdenConfig {
+                intra_threads: cfg.depth.threads.max(1) as usize,
+                ..endotwin_controller::vden::VdenConfig::new(crate::depth_eval::resolve(&cfg.depth.model, base_dir))
+            };
+            Ok(Box::new(endotwin_controller::vden::VdenEstimator::load(&vcfg).map_err(|e| anyhow::anyhow!("depth.source = \"vden\": {e}"))?))
+        }
     }
 }
 
@@ -688,7 +693,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         None => crate::emulate::stop_flag()?,
     };
     let cal = load_calibration(&cfg.fbg.calibration, base_dir)?;
-    let depth = depth_estimator(cfg)?;
+    let depth = depth_estimator(cfg, base_dir)?;
     let depth_name = depth.name().to_string();
     let sensor = FbgShapeSensor::new(cal.clone(), cfg.endoscope.clone(), cfg.shape_sensing.clone()).context("building the FBG shape sensor from fbg.calibration")?;
     let mut nav = Navigator::new(cfg.controller.clone(), cfg.motors.limits.clone(), depth)

@@ -106,6 +106,11 @@ pub fn elastic_model(s: &Scenario) -> ElasticModel {
 
 /// Builds the twin and a navigator bound to it (depth source, FBG shape sensor).
 pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
+    build_with(s, base_dir, |d| d)
+}
+
+/// [`build`], with the depth estimator passed through `wrap` first (e.g. to time it).
+pub fn build_with(s: &Scenario, base_dir: &Path, wrap: impl FnOnce(Box<dyn DepthEstimator>) -> Box<dyn DepthEstimator>) -> Result<(Twin, Navigator)> {
     let mut twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
     let depth: Box<dyn DepthEstimator> = match s.depth.source {
         DepthSource::Oracle => {
@@ -116,10 +121,12 @@ pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
         DepthSource::Shading => Box::new(
             endotwin_controller::shading_depth::ShadingDepth::new(Default::default()).context("building the shading depth estimator")?,
         ),
-        DepthSource::Vden => anyhow::bail!(
-            "depth.source = \"vden\": the VDEN model is not shipped yet (assets/vden-small.onnx); use --depth oracle"
-        ),
+        DepthSource::Vden => {
+            let cfg = crate::depth_eval::vden_config(s, base_dir);
+            Box::new(endotwin_controller::vden::VdenEstimator::load(&cfg).map_err(|e| anyhow::anyhow!("depth.source = \"vden\": {e}"))?)
+        }
     };
+    let depth = wrap(depth);
     let model = elastic_model(s);
     let sensor = FbgShapeSensor::new(twin.fbg_calibration().clone(), model.clone(), s.shape_sensing.clone())
         .context("building the FBG shape sensor from the fibre's calibration")?;
