@@ -8,20 +8,23 @@ use endotwin::scenario::{DepthSource, Scenario};
 use endotwin::twin_run::{run_scenario, RunOptions};
 
 #[test]
-fn task1_with_vden_depth_names_its_source_and_finds_the_deep_region() {
-    // Closed-loop navigation on VDEN depth does not yet reach the goal reliably (on Task 1 it
-    // hit the 5 N contact-force stop after 5.7 s, see the README); this test checks the seam:
-    // the network's depth drives the controller for 3 s and its deep region matches the truth.
+fn task1_navigates_on_vden_depth_to_a_shortened_goal() {
+    // The network's depth (not the renderer's) drives the whole loop: the run must reach a goal
+    // 5 cm past the start, centre the lumen as well as the oracle-depth tests require, and stay
+    // inside the safety limits; the network's deep region must match the truth on every frame.
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("scenario loads");
-    s.goal.time_limit_s = 3.0;
+    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.05);
+    s.goal.time_limit_s = 30.0;
     let r = run_scenario(&s, dir, &RunOptions { depth: Some(DepthSource::Vden), ..Default::default() }).expect("run completes");
     let m = r.metrics;
     assert_eq!(m.depth_source, "vden");
-    assert!(m.steps >= 80, "{} steps", m.steps);
-    assert!(m.deep_region_iou.samples >= 80, "the deep-region IoU of the network's depth was measured every frame");
-    assert!(m.deep_region_iou.mean > 0.8, "VDEN's deep region against the truth: IoU {}", m.deep_region_iou.mean);
-    assert!(m.e_norm.samples > 0, "the ROI from VDEN reached the servo");
+    assert!(m.success, "navigation on VDEN depth: {} ({m:?})", m.reason);
+    assert!(m.t_in_s > 4.0 && m.t_in_s < 20.0, "T_in {} s", m.t_in_s);
+    assert!(m.e_norm.mean < 0.2, "mean normalised image error {}", m.e_norm.mean);
+    assert!(m.contact_force_n.max < 5.0, "contact force {} N", m.contact_force_n.max);
+    assert!(m.deep_region_iou.samples + 1 >= m.steps, "IoU measured on every frame: {} of {}", m.deep_region_iou.samples, m.steps);
+    assert!(m.deep_region_iou.mean > 0.85, "VDEN's deep region against the truth: IoU {}", m.deep_region_iou.mean);
 }
 
 #[test]
