@@ -9,13 +9,21 @@
 //! * [`metrics`]: `metrics.json`.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.
+//! * [`faults`]: fault injection (`[faults]`) as a wrapper around any plant.
+//! * [`safety`]: the supervisor's scenario settings and `endotwin faults` (the fault table).
+//! * [`fault_table`]: `endotwin faults`, each fault class in a shortened Task 3 run.
+//! * [`guard`]: outputs flushed on every ending (success, failure, error, panic, Ctrl-C).
 
 
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod fault_table;
+pub mod faults;
+pub mod guard;
 pub mod metrics;
 pub mod runner;
+pub mod safety;
 pub mod scenario;
 pub mod twin_run;
 pub mod validate_fbg;

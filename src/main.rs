@@ -103,6 +103,21 @@ enum Command {
     /// Phantom tools.
     #[command(subcommand)]
     Phantom(PhantomCmd),
+    /// Inject each fault class into a shortened Task 3 run and print what happened.
+    Faults {
+        /// Scenario to start from (default: the built-in Task 3 scenario).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Progress each run must make beyond the initial insertion, m.
+        #[arg(long, default_value_t = 0.10)]
+        advance_m: f64,
+        /// Only these faults (comma-separated; default: all, and the baseline `none`).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -204,7 +219,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     DepthArg::Oracle => DepthSource::Oracle,
                 }),
                 out: out.clone(),
+                ..Default::default()
             };
+            endotwin::guard::install_interrupt_handler()?;
             let r = twin_run::run_scenario(&s, &base, &opts)?;
             let m = &r.metrics;
             if json {
@@ -272,6 +289,32 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             let summary = endotwin_sim::dataset::export(&phantom, &s.camera, &s.lights, frames, seed.unwrap_or(s.seed), &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Faults { scenario, advance_m, only, json } => {
+            let (s, base) = match scenario {
+                Some(p) => load(&p)?,
+                None => (default_task3(), PathBuf::from(".")),
+            };
+            endotwin::guard::install_interrupt_handler()?;
+            let t = endotwin::fault_table::TableConfig { advance_m, ..Default::default() };
+            let mut rows = vec![];
+            for f in endotwin::fault_table::fault_names() {
+                if !only.is_empty() && !only.iter().any(|o| o == f) {
+                    continue;
+                }
+                if endotwin::guard::interrupted() {
+                    break;
+                }
+                let row = endotwin::fault_table::run_row(&s, &base, f, &t)?;
+                eprintln!("faults: {:<20} {} ({})", row.fault, row.outcome, row.reason);
+                rows.push(row);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", endotwin::fault_table::format_table(&rows));
+            }
+            Ok(if endotwin::fault_table::pass(&rows) { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {
             let (s, base) = load(&scenario)?;

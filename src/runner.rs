@@ -10,6 +10,7 @@
 //!
 //! Nothing in the loop reads the wall clock: time is `k * period_ns`.
 
+use endotwin_controller::supervisor::{SafetyLimits, Supervisor, SupervisorParams, SupervisorReport};
 use endotwin_controller::{Navigator, Step};
 use endotwin_hal::{Camera, DeviceError, ErrorKind, FbgInterrogator, MotorCommand, MotorLimits, Motors, SensorFrame, Stamp};
 use thiserror::Error;
@@ -77,6 +78,8 @@ pub struct StepRecord<'a> {
     pub sent: &'a MotorCommand,
     /// Whether supervision had to change the controller's command (a limit or a NaN).
     pub supervised: bool,
+    /// What the safety supervisor detected and did this step.
+    pub supervisor: &'a SupervisorReport,
 }
 
 /// Summary of a finished loop.
@@ -106,14 +109,36 @@ pub struct LoopConfig {
 }
 
 /// Runs the loop until the observer stops it or the time limit passes. The motors are halted
-/// at the end in every case (success, failure, error).
+/// at the end in every case (success, failure, error). The safety supervisor runs with its
+/// default settings and the motor limits (see [`run_loop_supervised`]).
 pub fn run_loop<P: Plant>(
     plant: &mut P,
     navigator: &mut Navigator,
     cfg: &LoopConfig,
+    observe: impl FnMut(&mut P, &StepRecord<'_>) -> Flow,
+) -> Result<LoopSummary, RunError> {
+    let limits = SafetyLimits {
+        max_insertion_speed_m_s: cfg.limits.velocity_max[2],
+        max_deflection_rad: (0..2).map(|i| cfg.limits.position_max[i].abs().max(cfg.limits.position_min[i].abs())).fold(0.0, f64::max),
+        max_elastic_energy_j: f64::INFINITY,
+        motors: cfg.limits.clone(),
+    };
+    let mut supervisor = Supervisor::new(SupervisorParams::default(), limits);
+    run_loop_supervised(plant, navigator, cfg, &mut supervisor, observe)
+}
+
+/// [`run_loop`] with a given safety supervisor: it screens every [`SensorFrame`] before the
+/// navigator and every command after it (`endotwin_controller::supervisor`). When it halts,
+/// the run stops as a failure whose reason starts with `stopped safely:`. An interrupt
+/// (Ctrl-C, [`crate::guard::interrupted`]) stops the run at the next step.
+pub fn run_loop_supervised<P: Plant>(
+    plant: &mut P,
+    navigator: &mut Navigator,
+    cfg: &LoopConfig,
+    supervisor: &mut Supervisor,
     mut observe: impl FnMut(&mut P, &StepRecord<'_>) -> Flow,
 ) -> Result<LoopSummary, RunError> {
-    let result = run_inner(plant, navigator, cfg, &mut observe);
+    let result = run_inner(plant, navigator, cfg, supervisor, &mut observe);
     let halted = Motors::halt(plant).map_err(device_err);
     let summary = result?;
     halted?;
@@ -124,6 +149,7 @@ fn run_inner<P: Plant>(
     plant: &mut P,
     navigator: &mut Navigator,
     cfg: &LoopConfig,
+    supervisor: &mut Supervisor,
     observe: &mut impl FnMut(&mut P, &StepRecord<'_>) -> Flow,
 ) -> Result<LoopSummary, RunError> {
     let period_s = cfg.period_ns as f64 * 1e-9;
@@ -145,23 +171,26 @@ fn run_inner<P: Plant>(
                 break;
             }
         }
-        let frame = SensorFrame { stamp, camera, fbg, motors };
+        let frame = supervisor.check_inputs(SensorFrame { stamp, camera, fbg, motors });
         let step = navigator.step(&frame);
-        let safe = if frame.motors.is_finite() {
-            cfg.limits.clamp(&frame.motors.position, step.command.velocity, period_s)
-        } else {
-            [0.0; 3]
-        };
+        let (cmd, report) = supervisor.supervise(&frame, &step);
+        let safe = if frame.motors.is_finite() { cfg.limits.clamp(&frame.motors.position, cmd.velocity, period_s) } else { [0.0; 3] };
         let supervised = safe != step.command.velocity;
         if supervised {
             supervised_commands += 1;
         }
         let sent = MotorCommand { stamp, velocity: safe };
         Motors::command(plant, &sent).map_err(device_err)?;
-        let flow = observe(plant, &StepRecord { k, frame: &frame, step: &step, sent: &sent, supervised });
+        let flow = observe(plant, &StepRecord { k, frame: &frame, step: &step, sent: &sent, supervised, supervisor: &report });
         k += 1;
         if let Flow::Stop { success, reason } = flow {
             return Ok(LoopSummary { steps: k, end_ns: t_ns, success, reason, supervised_commands });
+        }
+        if let Some(why) = &report.halt_reason {
+            return Ok(LoopSummary { steps: k, end_ns: t_ns, success: false, reason: format!("stopped safely: supervisor halted: {why}"), supervised_commands });
+        }
+        if crate::guard::interrupted() {
+            return Ok(LoopSummary { steps: k, end_ns: t_ns, success: false, reason: "interrupted (Ctrl-C)".into(), supervised_commands });
         }
     }
 }

@@ -73,11 +73,25 @@ pub struct SafetyConfig {
     pub max_elastic_energy_j: f64,
     /// Seconds without a lumen after which the run stops safely.
     pub lost_lumen_timeout_s: f64,
+    /// Largest insertion speed the supervisor sends, in m/s.
+    pub max_insertion_speed_m_s: f64,
+    /// Deflection range the supervisor keeps: |q1|, |q2| at most this, in radians.
+    pub max_deflection_rad: f64,
+    /// The supervisor's fault detection and responses.
+    pub supervisor: endotwin_controller::SupervisorParams,
 }
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        Self { max_contact_force_n: 5.0, max_penetration_m: 0.002, max_elastic_energy_j: 0.5, lost_lumen_timeout_s: 10.0 }
+        Self {
+            max_contact_force_n: 5.0,
+            max_penetration_m: 0.002,
+            max_elastic_energy_j: 0.5,
+            lost_lumen_timeout_s: 10.0,
+            max_insertion_speed_m_s: 0.01,
+            max_deflection_rad: 2.0,
+            supervisor: endotwin_controller::SupervisorParams::default(),
+        }
     }
 }
 
@@ -122,6 +136,8 @@ pub struct Scenario {
     pub shape_sensing: FbgFilterParams,
     /// Depth source.
     pub depth: DepthConfig,
+    /// Fault injection (all off by default).
+    pub faults: crate::faults::FaultsConfig,
 }
 
 impl Default for Scenario {
@@ -143,6 +159,7 @@ impl Default for Scenario {
             controller: NavigatorParams::default(),
             shape_sensing: FbgFilterParams::default(),
             depth: DepthConfig::default(),
+            faults: crate::faults::FaultsConfig::default(),
         }
     }
 }
@@ -327,11 +344,18 @@ impl Scenario {
             ("safety.max_penetration_m", self.safety.max_penetration_m),
             ("safety.max_elastic_energy_j", self.safety.max_elastic_energy_j),
             ("safety.lost_lumen_timeout_s", self.safety.lost_lumen_timeout_s),
+            ("safety.max_insertion_speed_m_s", self.safety.max_insertion_speed_m_s),
+            ("safety.max_deflection_rad", self.safety.max_deflection_rad),
         ] {
             if !positive(v) {
                 return f(name, format!("must be positive, got {v}"));
             }
         }
+        self.safety.supervisor.validate().map_err(|m| {
+            let field = m.split_whitespace().next().unwrap_or("safety.supervisor").trim_end_matches(':').to_string();
+            (field, m)
+        })?;
+        self.faults.validate()?;
         self.controller.validate().map_err(|m| {
             let field = m.split_whitespace().next().unwrap_or("controller").trim_end_matches(':').to_string();
             (field, m)
@@ -406,6 +430,8 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "safety.max_penetration_m" => "Largest penetration into the wall (twin only), m.",
         "safety.max_elastic_energy_j" => "Largest total elastic energy, J.",
         "safety.lost_lumen_timeout_s" => "Seconds without a lumen after which the run stops safely.",
+        "safety.max_insertion_speed_m_s" => "Largest insertion speed the supervisor sends, m/s.",
+        "safety.max_deflection_rad" => "Deflection range the supervisor keeps, |q1|, |q2| <= this, rad.",
         "phantom" => "The phantom: kind = builtin (name = task1|task2|task3), generated, or mesh (path, centreline, scale).",
         "phantom.kind" => "builtin, generated or mesh.",
         "phantom.name" => "Built-in phantom: task1, task2 or task3.",
@@ -524,7 +550,7 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "depth.source" => "vden (network) or oracle (renderer truth, sim-only; named oracle in outputs).",
         "depth.model" => "ONNX model path.",
         "depth.threads" => "ONNX Runtime threads.",
-        _ => return None,
+        _ => return crate::faults::field_doc(path).or_else(|| crate::safety::field_doc(path)),
     })
 }
 

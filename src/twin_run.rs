@@ -19,7 +19,9 @@ use endotwin_hal::{CameraFrame, Stamp};
 use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
 
 use crate::metrics::Metrics;
-use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError, StepRecord};
+use crate::faults::FaultyPlant;
+use crate::guard::RunGuard;
+use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
 use crate::scenario::{DepthSource, Scenario};
 
 impl Plant for Twin {
@@ -59,6 +61,8 @@ pub struct RunOptions {
     pub depth: Option<DepthSource>,
     /// `--out`: folder for `trace.csv` and `metrics.json`.
     pub out: Option<PathBuf>,
+    /// Crash testing: panic when the loop reaches this simulated time, in seconds.
+    pub panic_at_s: Option<f64>,
 }
 
 /// Applies the command-line overrides to a scenario.
@@ -125,7 +129,7 @@ pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
 }
 
 /// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
-pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m";
+pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m";
 
 fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
@@ -138,7 +142,7 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
     let tip = truth.camera.translation.vector;
     let fmax = truth.contacts.iter().map(|c| c.normal_force_n).fold(0.0, f64::max);
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.frame.stamp.t_ns,
         r.frame.stamp.seq,
         m.position[0],
@@ -173,6 +177,11 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
         truth.torsion_energy_j,
         fmax,
         truth.max_penetration_m,
+        r.supervisor.mode.name(),
+        r.supervisor.detections.iter().map(|d| d.name()).collect::<Vec<_>>().join(" "),
+        truth.q[0],
+        truth.q[1],
+        truth.q[2],
     )
 }
 
@@ -202,10 +211,18 @@ pub struct RunResult {
 pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> Result<RunResult> {
     let mut s = scenario.clone();
     apply_overrides(&mut s, opts);
-    let (mut twin, mut nav) = build(&s, base_dir)?;
+    let (twin, mut nav) = build(&s, base_dir)?;
     let goal_m = s.goal.progress_m.unwrap_or_else(|| twin.phantom().goal_s_m());
     let period_ns = s.control_period_ns();
     let cfg = LoopConfig { period_ns, time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s), limits: s.motors.clone() };
+    // Faults (none by default: then the wrapper is transparent) and the safety supervisor.
+    let mut twin = FaultyPlant::new(twin, &s.faults, s.seed, cfg.time_limit_ns);
+    if let Some(t) = opts.panic_at_s {
+        twin.panic_at(Stamp::ns_from_seconds(t));
+    }
+    let mut supervisor = crate::safety::supervisor(&s);
+    // Every ending writes the outputs: rows go to trace.csv as they are made.
+    let mut guard = RunGuard::new(opts.out.as_deref(), TRACE_HEADER, &s.name)?;
     let dt_s = period_ns as f64 * 1e-9;
     let mut metrics = Metrics {
         scenario: s.name.clone(),
@@ -226,9 +243,11 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     let deep_fraction = s.controller.roi.deep_fraction;
     let safety = s.safety.clone();
     let wall = Instant::now();
-    let summary = run_loop(&mut twin, &mut nav, &cfg, |twin, r| {
+    let summary = run_loop_supervised(&mut twin, &mut nav, &cfg, &mut supervisor, |twin, r| {
         let truth = twin.truth();
-        trace.push_str(&trace_row(r, &truth));
+        let row = trace_row(r, &truth);
+        guard.row(&row);
+        trace.push_str(&row);
         trace.push('\n');
         let t = &r.step.telemetry;
         let tip = truth.camera.translation.vector;
@@ -307,9 +326,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     metrics.max_penetration_mm = max_pen * 1e3;
     metrics.wall_time_s = wall_s;
     metrics.real_time_factor = if wall_s > 0.0 { summary.end_ns as f64 * 1e-9 / wall_s } else { 0.0 };
-    if let Some(out) = &opts.out {
-        write_outputs(out, &trace, &metrics)?;
-    }
+    guard.finish(&metrics)?;
     Ok(RunResult { metrics, trace })
 }
 

@@ -21,6 +21,9 @@
 //! * [`params`]: the controller's parameters with the paper's defaults.
 //! * [`shape`]: the shape estimate (from the FBG fibre) and elastic energy.
 //! * [`fbg`]: FBG proprioception: wavelengths to curvature, torsion, 3-D shape and energy.
+//! * [`supervisor`]: the safety supervisor between the devices and the navigator: input
+//!   screening (non-finite values, dropped, frozen, black or saturated frames, FBG bursts,
+//!   encoder glitches) and the defined response to each fault and limit.
 
 #![warn(missing_docs)]
 
@@ -34,8 +37,10 @@ pub mod rbf;
 pub mod roi;
 pub mod shape;
 pub mod shape_predict;
+pub mod supervisor;
 
 pub use depth::{DepthError, DepthEstimator, DepthMap};
 pub use navigator::{FeatureObservation, Law, Navigator, NavigatorError, NavigatorState, ShapeSensor, Step, Telemetry};
 pub use params::{InsertionPolicy, Method, NavigatorParams, VisionLaw};
 pub use roi::{Roi, RoiParams, RoiTracker};
+pub use supervisor::{Detection, Mode, SafetyLimits, Supervisor, SupervisorParams, SupervisorReport};

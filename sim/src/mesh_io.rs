@@ -28,10 +28,16 @@ fn invalid(path: &Path, message: impl Into<String>) -> PhantomError {
 /// [`check_and_repair`] through the face count); faces with fewer than 3 are an error.
 pub fn read_mesh(path: &Path) -> Result<TriMesh, PhantomError> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    parse_mesh(&bytes, path)
+}
+
+/// Parses the bytes of an OBJ or STL mesh; `path` names the file in messages and its
+/// extension chooses the format (the file is not read). The fuzz targets call this.
+pub fn parse_mesh(bytes: &[u8], path: &Path) -> Result<TriMesh, PhantomError> {
     let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
     match ext.as_str() {
-        "obj" => read_obj(path, &bytes),
-        "stl" => read_stl(path, &bytes),
+        "obj" => read_obj(path, bytes),
+        "stl" => read_stl(path, bytes),
         other => Err(parse_err(path, 0, format!("unknown mesh format `.{other}` (expected .obj or .stl)"))),
     }
 }

@@ -360,7 +360,17 @@ impl Phantom {
         if !(scale_to_m > 0.0 && scale_to_m.is_finite()) {
             return Err(PhantomError::InvalidParameter { field: "scale", message: format!("must be > 0, got {scale_to_m}") });
         }
-        let mut mesh = mesh_io::read_mesh(path)?;
+        let bytes = std::fs::read(path).map_err(|e| PhantomError::Io { path: path.into(), source: e })?;
+        Self::from_mesh_bytes(&bytes, path, centreline, scale_to_m)
+    }
+
+    /// [`Phantom::from_mesh_file`] on a mesh already in memory: `path` names it in messages and
+    /// its extension chooses the format (the fuzz target of the mesh loaders calls this).
+    pub fn from_mesh_bytes(bytes: &[u8], path: &Path, centreline: Option<&Path>, scale_to_m: f64) -> Result<Phantom, PhantomError> {
+        if !(scale_to_m > 0.0 && scale_to_m.is_finite()) {
+            return Err(PhantomError::InvalidParameter { field: "scale", message: format!("must be > 0, got {scale_to_m}") });
+        }
+        let mut mesh = mesh_io::parse_mesh(bytes, path)?;
         for v in &mut mesh.vertices {
             *v = scale(*v, scale_to_m);
         }

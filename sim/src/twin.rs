@@ -186,6 +186,18 @@ impl Twin {
         self.renderer.intrinsics()
     }
 
+    /// Fault injection (physics): scales the insertion wheels' grip by `grip` in [0, 1]
+    /// (1 = as configured). With less grip the wheels slip and the encoder's q3 runs ahead of
+    /// the shaft.
+    pub fn set_wheel_grip(&mut self, grip: f64) {
+        self.body.set_wheel_grip(grip);
+    }
+
+    /// Fault injection (physics): a stalled motor (`axis` 0..3) does not follow its command.
+    pub fn set_motor_stalled(&mut self, axis: usize, stalled: bool) {
+        self.body.set_motor_stalled(axis, stalled);
+    }
+
     /// Integrates the physics up to `t_ns` with the last command held. The fibre is sampled
     /// at its own rate on the way (each sample sees the strain of the latest physics step: a
     /// zero-order hold when the interrogator is faster than the physics), into a bounded FIFO

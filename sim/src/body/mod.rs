@@ -85,6 +85,10 @@ pub struct ScopeBody {
     collider_link: HashMap<ColliderHandle, usize>,
     pending_cmd: [f64; 3],
     halted: bool,
+    /// The configured Coulomb limit of the wheels, N (fault injection scales it).
+    wheel_force_n: f64,
+    /// Motors stalled by fault injection.
+    stalled: [bool; 3],
 }
 
 fn cfg_err(field: &'static str, message: impl Into<String>) -> BodyError {
@@ -321,6 +325,8 @@ impl ScopeBody {
             collider_link,
             pending_cmd: [0.0; 3],
             halted: false,
+            wheel_force_n: max_force,
+            stalled: [false; 3],
         })
     }
 
@@ -328,8 +334,21 @@ impl ScopeBody {
     /// limits, first-order lag), tendons set the active section's rest curvature, the wheels
     /// push the shaft (Coulomb-limited), and rapier integrates the chain with its contacts.
     pub fn step(&mut self, motor_velocity_cmd: [f64; 3]) {
-        let cmd = if motor_velocity_cmd.iter().all(|v| v.is_finite()) { motor_velocity_cmd } else { [0.0; 3] };
+        let mut cmd = if motor_velocity_cmd.iter().all(|v| v.is_finite()) { motor_velocity_cmd } else { [0.0; 3] };
+        let held = self.motors.position;
+        for i in 0..3 {
+            if self.stalled[i] {
+                cmd[i] = 0.0;
+            }
+        }
         self.motors.step(cmd, self.dt_s);
+        for i in 0..3 {
+            if self.stalled[i] {
+                // A blocked rotor: no motion, whatever the command.
+                self.motors.position[i] = held[i];
+                self.motors.velocity[i] = 0.0;
+            }
+        }
         let kappa = self.tendons.update([self.motors.position[0], self.motors.position[1]]);
         for &(j, w) in &self.active_joints {
             self.rod.set_rest(j, [kappa[0] * w, kappa[1] * w, 0.0]);
@@ -337,6 +356,21 @@ impl ScopeBody {
         self.rod.set_drive_speed(self.motors.velocity[2]);
         self.rod.step();
         self.t_ns += self.dt_ns;
+    }
+
+    /// Fault injection: scales the wheels' grip (the Coulomb limit mu N) by `grip` in [0, 1];
+    /// 1 restores the configured drive. Below the shaft's resistance the wheels slip.
+    pub fn set_wheel_grip(&mut self, grip: f64) {
+        let g = if grip.is_finite() { grip.clamp(0.0, 1.0) } else { 1.0 };
+        self.rod.set_wheel_force_limit(self.wheel_force_n * g);
+    }
+
+    /// Fault injection: a stalled motor (axis 0..3) does not follow its command; its encoder
+    /// reads no motion.
+    pub fn set_motor_stalled(&mut self, axis: usize, stalled: bool) {
+        if let Some(s) = self.stalled.get_mut(axis) {
+            *s = stalled;
+        }
     }
 
     /// Steps with the last command given through the [`Motors`] trait.

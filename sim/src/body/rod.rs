@@ -358,6 +358,14 @@ impl Rod {
         }
     }
 
+    /// Sets the Coulomb limit of the wheel drive, in newtons (fault injection: reduced grip
+    /// makes the wheels slip at a smaller resistance). Only with [`BaseMode::Wheels`].
+    pub fn set_wheel_force_limit(&mut self, max_force_n: f64) {
+        if let (BaseMode::Wheels { .. }, Some(data)) = (self.base, self.joint_data_mut(0)) {
+            data.set_motor_max_force(JointAxis::LinZ, max_force_n.max(0.0) as f32);
+        }
+    }
+
     /// The joint data of joint j, for modification.
     fn joint_data_mut(&mut self, j: usize) -> Option<&mut GenericJoint> {
         match self.joints[j] {

@@ -1,0 +1,629 @@
+//! Fault injection: the scenario's `[faults]` section and [`FaultyPlant`], a wrapper around
+//! any [`Plant`] (the twin, an emulator, a replay) that injects the same seeded faults.
+//!
+//! Every fault has an episode schedule: one episode of `duration_s` at `start_s`, or, with
+//! `rate_per_s > 0`, episodes of `duration_s` starting at random (a Poisson process from
+//! `start_s` on) drawn from the named stream `faults.<name>` of the scenario seed. A fault with
+//! `duration_s = 0` is off. The episodes are drawn once, when the wrapper is built, so a run is
+//! reproducible from its seed.
+//!
+//! Where a fault is physical (wheel slip, motor stall) the wrapper asks the plant through
+//! [`FaultHooks`] (the twin reduces the wheels' grip, or blocks the motor); a plant without the
+//! hook gets the wrapper's emulation (a stalled axis's commands are replaced by zero; wheel
+//! slip is not emulated).
+
+use std::collections::VecDeque;
+use std::ops::{Deref, DerefMut};
+
+use endotwin_hal::{Camera, CameraFrame, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp};
+use endotwin_sim::rng::SimRng;
+use endotwin_sim::twin::Twin;
+use serde::{Deserialize, Serialize};
+
+use crate::runner::{Plant, PlantError};
+
+/// An episode schedule (the first three fields of every fault).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// Onset of the first (or only) episode, s.
+    pub start_s: f64,
+    /// Length of each episode, s; 0 = off.
+    pub duration_s: f64,
+    /// Random onsets per second after `start_s`; 0 = one scheduled episode.
+    pub rate_per_s: f64,
+}
+
+impl Schedule {
+    /// Whether the fault is on at all.
+    pub fn enabled(&self) -> bool {
+        self.duration_s > 0.0
+    }
+
+    /// The episodes as `[start, end)` in nanoseconds up to `horizon_ns`.
+    pub fn episodes(&self, rng: &mut SimRng, horizon_ns: u64) -> Vec<(u64, u64)> {
+        if !self.enabled() {
+            return vec![];
+        }
+        let ns = |s: f64| Stamp::ns_from_seconds(s.max(0.0));
+        let d = ns(self.duration_s);
+        if self.rate_per_s <= 0.0 {
+            let a = ns(self.start_s);
+            return vec![(a, a.saturating_add(d))];
+        }
+        let mut out = vec![];
+        let mut t = self.start_s.max(0.0);
+        loop {
+            // Exponential gaps: -ln(1 - u) / rate.
+            t += -(1.0 - rng.uniform()).ln() / self.rate_per_s;
+            let a = ns(t);
+            if a > horizon_ns || out.len() > 100_000 {
+                break;
+            }
+            out.push((a, a.saturating_add(d)));
+            t += self.duration_s;
+        }
+        out
+    }
+}
+
+macro_rules! fault {
+    ($(#[$m:meta])* $name:ident { $($(#[$fm:meta])* $f:ident : $t:ty = $d:expr),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(default, deny_unknown_fields)]
+        pub struct $name {
+            /// Onset of the first (or only) episode, simulated seconds.
+            pub start_s: f64,
+            /// Length of each episode, s (0 = this fault is off).
+            pub duration_s: f64,
+            /// Random onsets per second from `start_s` on (0 = one episode at `start_s`).
+            pub rate_per_s: f64,
+            $($(#[$fm])* pub $f: $t,)*
+        }
+        impl Default for $name {
+            fn default() -> Self {
+                Self { start_s: 0.0, duration_s: 0.0, rate_per_s: 0.0, $($f: $d,)* }
+            }
+        }
+        impl $name {
+            /// The episode schedule.
+            pub fn schedule(&self) -> Schedule {
+                Schedule { start_s: self.start_s, duration_s: self.duration_s, rate_per_s: self.rate_per_s }
+            }
+        }
+    };
+}
+
+fault!(
+    /// Camera frames that never arrive.
+    CameraDrop { /// Probability that a frame due during an episode is lost.
+    probability: f64 = 1.0 });
+fault!(
+    /// The camera re-delivers its last image (with new stamps).
+    CameraFreeze {});
+fault!(
+    /// The image goes black (light source or cable failure).
+    CameraBlackout {});
+fault!(
+    /// Specular glare: a saturated disc over part of the image.
+    CameraSaturation { /// Fraction of the image area saturated.
+    fraction: f64 = 0.5 });
+fault!(
+    /// Gratings whose peaks the interrogator does not find (NaN wavelength, invalid).
+    FbgDropout { /// Fraction of the gratings lost in each sample.
+    fraction: f64 = 0.3 });
+fault!(
+    /// A burst of wavelength noise.
+    FbgNoise { /// Added white noise, standard deviation in pm.
+    noise_pm: f64 = 60.0 });
+fault!(
+    /// A common-mode temperature drift of the fibre (accumulates during the episodes).
+    FbgDrift { /// Wavelength drift rate on every grating, pm/s (about 10 pm per kelvin).
+    pm_per_s: f64 = 40.0 });
+fault!(
+    /// Wavelengths reported as NaN or infinite while flagged valid (a corrupt driver).
+    FbgNonFinite { /// Probability per sample.
+    probability: f64 = 0.3 });
+fault!(
+    /// A motor that does not follow its command.
+    MotorStall { /// The axis: 1 (q1), 2 (q2) or 3 (insertion).
+    axis: u8 = 3 });
+fault!(
+    /// The insertion wheels lose grip on the shaft.
+    WheelSlip { /// Remaining grip, fraction of the configured mu N.
+    grip: f64 = 0.05 });
+fault!(
+    /// Encoder readings that jump (or are non-finite).
+    EncoderGlitch {
+        /// The axis: 1, 2 or 3.
+        axis: u8 = 3,
+        /// Probability per reading during an episode.
+        probability: f64 = 0.3,
+        /// Size of a jump (rad, or m for axis 3).
+        jump: f64 = 0.05,
+        /// Glitches read NaN / infinity instead of a jump.
+        non_finite: bool = false,
+    });
+fault!(
+    /// Commands reach the motors late.
+    CommandLatency { /// Extra delay of every command, s.
+    latency_s: f64 = 0.2 });
+
+/// The scenario's `[faults]` section: every fault off by default.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultsConfig {
+    /// Lost camera frames.
+    pub camera_drop: CameraDrop,
+    /// Frozen camera.
+    pub camera_freeze: CameraFreeze,
+    /// Black images.
+    pub camera_blackout: CameraBlackout,
+    /// Specular saturation.
+    pub camera_saturation: CameraSaturation,
+    /// FBG grating dropouts.
+    pub fbg_dropout: FbgDropout,
+    /// FBG noise bursts.
+    pub fbg_noise: FbgNoise,
+    /// FBG temperature drift.
+    pub fbg_drift: FbgDrift,
+    /// Non-finite FBG wavelengths.
+    pub fbg_non_finite: FbgNonFinite,
+    /// Motor stall.
+    pub motor_stall: MotorStall,
+    /// Wheel slip.
+    pub wheel_slip: WheelSlip,
+    /// Encoder glitches.
+    pub encoder_glitch: EncoderGlitch,
+    /// Command latency.
+    pub command_latency: CommandLatency,
+}
+
+/// The fault names, in table order (the `[faults]` sub-tables).
+pub const FAULT_NAMES: [&str; 12] = [
+    "camera_drop",
+    "camera_freeze",
+    "camera_blackout",
+    "camera_saturation",
+    "fbg_dropout",
+    "fbg_noise",
+    "fbg_drift",
+    "fbg_non_finite",
+    "motor_stall",
+    "wheel_slip",
+    "encoder_glitch",
+    "command_latency",
+];
+
+impl FaultsConfig {
+    /// The schedule of the fault named `name` (one of [`FAULT_NAMES`]).
+    pub fn schedule(&self, name: &str) -> Option<Schedule> {
+        Some(match name {
+            "camera_drop" => self.camera_drop.schedule(),
+            "camera_freeze" => self.camera_freeze.schedule(),
+            "camera_blackout" => self.camera_blackout.schedule(),
+            "camera_saturation" => self.camera_saturation.schedule(),
+            "fbg_dropout" => self.fbg_dropout.schedule(),
+            "fbg_noise" => self.fbg_noise.schedule(),
+            "fbg_drift" => self.fbg_drift.schedule(),
+            "fbg_non_finite" => self.fbg_non_finite.schedule(),
+            "motor_stall" => self.motor_stall.schedule(),
+            "wheel_slip" => self.wheel_slip.schedule(),
+            "encoder_glitch" => self.encoder_glitch.schedule(),
+            "command_latency" => self.command_latency.schedule(),
+            _ => return None,
+        })
+    }
+
+    /// Whether any fault is on.
+    pub fn any(&self) -> bool {
+        FAULT_NAMES.iter().any(|n| self.schedule(n).is_some_and(|s| s.enabled()))
+    }
+
+    /// Range checks; returns the failing field and the reason.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        for n in FAULT_NAMES {
+            let s = self.schedule(n).expect("known name");
+            for (f, v) in [("start_s", s.start_s), ("duration_s", s.duration_s), ("rate_per_s", s.rate_per_s)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err((format!("faults.{n}.{f}"), format!("must be finite and non-negative, got {v}")));
+                }
+            }
+        }
+        let unit = [
+            ("faults.camera_drop.probability", self.camera_drop.probability),
+            ("faults.camera_saturation.fraction", self.camera_saturation.fraction),
+            ("faults.fbg_dropout.fraction", self.fbg_dropout.fraction),
+            ("faults.fbg_non_finite.probability", self.fbg_non_finite.probability),
+            ("faults.wheel_slip.grip", self.wheel_slip.grip),
+            ("faults.encoder_glitch.probability", self.encoder_glitch.probability),
+        ];
+        for (f, v) in unit {
+            if !(0.0..=1.0).contains(&v) {
+                return Err((f.into(), format!("must be in [0, 1], got {v}")));
+            }
+        }
+        for (f, v) in [
+            ("faults.fbg_noise.noise_pm", self.fbg_noise.noise_pm),
+            ("faults.fbg_drift.pm_per_s", self.fbg_drift.pm_per_s.abs()),
+            ("faults.encoder_glitch.jump", self.encoder_glitch.jump.abs()),
+            ("faults.command_latency.latency_s", self.command_latency.latency_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((f.into(), format!("must be finite and non-negative, got {v}")));
+            }
+        }
+        for (f, a) in [("faults.motor_stall.axis", self.motor_stall.axis), ("faults.encoder_glitch.axis", self.encoder_glitch.axis)] {
+            if !(1..=3).contains(&a) {
+                return Err((f.into(), format!("must be 1, 2 or 3, got {a}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Comments for `scenario defaults` of the `[faults]` fields.
+pub fn field_doc(path: &str) -> Option<&'static str> {
+    let rest = path.strip_prefix("faults")?;
+    if rest.is_empty() {
+        return Some("Fault injection (all off by default). Each fault: start_s, duration_s (0 = off), rate_per_s (0 = one episode; > 0 = random onsets from the stream faults.<name>).");
+    }
+    let rest = rest.strip_prefix('.')?;
+    let (table, field) = match rest.split_once('.') {
+        Some((t, f)) => (t, Some(f)),
+        None => (rest, None),
+    };
+    Some(match (table, field) {
+        ("camera_drop", None) => "Camera frames that never arrive.",
+        ("camera_freeze", None) => "The camera re-delivers its last image with new stamps.",
+        ("camera_blackout", None) => "Black images.",
+        ("camera_saturation", None) => "Specular glare: a saturated disc over part of the image.",
+        ("fbg_dropout", None) => "FBG gratings without a peak (NaN, invalid).",
+        ("fbg_noise", None) => "A burst of FBG wavelength noise.",
+        ("fbg_drift", None) => "Common-mode temperature drift of the fibre.",
+        ("fbg_non_finite", None) => "NaN / infinite wavelengths flagged valid (a corrupt driver).",
+        ("motor_stall", None) => "A motor that does not follow its command (the twin blocks it).",
+        ("wheel_slip", None) => "Insertion wheels losing grip (the twin reduces mu N).",
+        ("encoder_glitch", None) => "Encoder readings that jump or are non-finite.",
+        ("command_latency", None) => "Commands reaching the motors late.",
+        (_, Some("start_s")) => "Onset of the first (or only) episode, simulated s.",
+        (_, Some("duration_s")) => "Length of each episode, s (0 = off).",
+        (_, Some("rate_per_s")) => "Random onsets per second from start_s on (0 = one episode at start_s).",
+        ("camera_drop", Some("probability")) => "Probability that a frame due in an episode is lost.",
+        ("camera_saturation", Some("fraction")) => "Fraction of the image area saturated.",
+        ("fbg_dropout", Some("fraction")) => "Fraction of the gratings lost in each sample.",
+        ("fbg_noise", Some("noise_pm")) => "Added white noise (std), pm.",
+        ("fbg_drift", Some("pm_per_s")) => "Drift rate on every grating, pm/s (about 10 pm per K).",
+        ("fbg_non_finite", Some("probability")) => "Probability per sample.",
+        ("motor_stall", Some("axis")) => "Axis: 1 (q1), 2 (q2) or 3 (insertion).",
+        ("wheel_slip", Some("grip")) => "Remaining grip, fraction of the configured mu N.",
+        ("encoder_glitch", Some("axis")) => "Axis: 1, 2 or 3.",
+        ("encoder_glitch", Some("probability")) => "Probability per reading in an episode.",
+        ("encoder_glitch", Some("jump")) => "Size of a jump, rad (m for axis 3).",
+        ("encoder_glitch", Some("non_finite")) => "Glitches read NaN / infinity instead of a jump.",
+        ("command_latency", Some("latency_s")) => "Extra delay of every command, s.",
+        _ => return None,
+    })
+}
+
+/// Physical fault hooks a plant may offer (the twin does). The defaults do nothing and
+/// return `false`: the wrapper then emulates what it can.
+pub trait FaultHooks {
+    /// Scales the insertion wheels' grip (1 = as configured). Returns whether it is supported.
+    fn set_wheel_grip(&mut self, _grip: f64) -> bool {
+        false
+    }
+    /// Blocks (or frees) the motor of `axis` (0..3). Returns whether it is supported.
+    fn set_motor_stalled(&mut self, _axis: usize, _stalled: bool) -> bool {
+        false
+    }
+}
+
+impl FaultHooks for Twin {
+    fn set_wheel_grip(&mut self, grip: f64) -> bool {
+        Twin::set_wheel_grip(self, grip);
+        true
+    }
+    fn set_motor_stalled(&mut self, axis: usize, stalled: bool) -> bool {
+        Twin::set_motor_stalled(self, axis, stalled);
+        true
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Active {
+    name: &'static str,
+    episodes: Vec<(u64, u64)>,
+    rng: SimRng,
+}
+
+impl Active {
+    fn on(&self, t: u64) -> bool {
+        // Episodes are sorted by onset.
+        let i = self.episodes.partition_point(|e| e.0 <= t);
+        i > 0 && t < self.episodes[i - 1].1
+    }
+
+    /// Time spent inside episodes up to `t`, in seconds.
+    fn time_on_s(&self, t: u64) -> f64 {
+        self.episodes.iter().take_while(|e| e.0 <= t).map(|e| (t.min(e.1) - e.0) as f64 * 1e-9).sum()
+    }
+}
+
+/// A [`Plant`] with faults injected between it and the controller (see the module
+/// documentation). It dereferences to the wrapped plant, so ground truth stays readable.
+pub struct FaultyPlant<P> {
+    inner: P,
+    cfg: FaultsConfig,
+    faults: Vec<Active>,
+    now_ns: u64,
+    last_frame: Option<CameraFrame>,
+    queue: VecDeque<(u64, MotorCommand)>,
+    grip_applied: Option<bool>,
+    stall_applied: Option<bool>,
+    stall_emulated: bool,
+    panic_at_ns: Option<u64>,
+}
+
+impl<P> Deref for FaultyPlant<P> {
+    type Target = P;
+    fn deref(&self) -> &P {
+        &self.inner
+    }
+}
+
+impl<P> DerefMut for FaultyPlant<P> {
+    fn deref_mut(&mut self) -> &mut P {
+        &mut self.inner
+    }
+}
+
+impl<P: Plant + FaultHooks> FaultyPlant<P> {
+    /// Wraps `inner`; episodes are drawn up to `horizon_ns` from the streams
+    /// `faults.<name>` of `seed`. With every fault off the wrapper is transparent.
+    pub fn new(inner: P, cfg: &FaultsConfig, seed: u64, horizon_ns: u64) -> Self {
+        let root = SimRng::new(seed);
+        let faults = FAULT_NAMES
+            .iter()
+            .filter_map(|&name| {
+                let s = cfg.schedule(name)?;
+                let mut rng = root.fork(&format!("faults.{name}"));
+                let episodes = s.episodes(&mut rng, horizon_ns);
+                (!episodes.is_empty()).then_some(Active { name, episodes, rng })
+            })
+            .collect();
+        Self { inner, cfg: cfg.clone(), faults, now_ns: 0, last_frame: None, queue: VecDeque::new(), grip_applied: None, stall_applied: None, stall_emulated: false, panic_at_ns: None }
+    }
+
+    /// The wrapped plant.
+    pub fn inner(&self) -> &P {
+        &self.inner
+    }
+
+    /// Unwraps.
+    pub fn into_inner(self) -> P {
+        self.inner
+    }
+
+    /// The first onset of the fault `name`, in nanoseconds, if it has one.
+    pub fn first_onset_ns(&self, name: &str) -> Option<u64> {
+        self.faults.iter().find(|f| f.name == name).and_then(|f| f.episodes.first().map(|e| e.0))
+    }
+
+    /// The faults on at `t_ns`.
+    pub fn active_at(&self, t_ns: u64) -> Vec<&'static str> {
+        self.faults.iter().filter(|f| f.on(t_ns)).map(|f| f.name).collect()
+    }
+
+    /// Crash testing: the plant panics when advanced to `t_ns` or later (a stand-in for a bug
+    /// anywhere in the loop; tests use it to check that a crashed run leaves its outputs).
+    pub fn panic_at(&mut self, t_ns: u64) {
+        self.panic_at_ns = Some(t_ns);
+    }
+
+    fn fault(&mut self, name: &str) -> Option<&mut Active> {
+        let t = self.now_ns;
+        self.faults.iter_mut().find(|f| f.name == name && f.on(t))
+    }
+
+    fn is_on(&self, name: &str) -> bool {
+        self.faults.iter().any(|f| f.name == name && f.on(self.now_ns))
+    }
+}
+
+impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
+    fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError> {
+        if self.panic_at_ns.is_some_and(|p| t.t_ns >= p) {
+            panic!("injected crash at t = {} ns (FaultyPlant::panic_at)", t.t_ns);
+        }
+        self.now_ns = t.t_ns;
+        let slip = self.is_on("wheel_slip");
+        if self.grip_applied != Some(slip) && (slip || self.grip_applied.is_some()) {
+            self.inner.set_wheel_grip(if slip { self.cfg.wheel_slip.grip } else { 1.0 });
+            self.grip_applied = Some(slip);
+        }
+        let stall = self.is_on("motor_stall");
+        if self.stall_applied != Some(stall) && (stall || self.stall_applied.is_some()) {
+            let axis = (self.cfg.motor_stall.axis.clamp(1, 3) - 1) as usize;
+            self.stall_emulated = !self.inner.set_motor_stalled(axis, stall) && stall;
+            self.stall_applied = Some(stall);
+        }
+        self.inner.advance_to(t)
+    }
+}
+
+impl<P: Plant + FaultHooks> Camera for FaultyPlant<P> {
+    type Error = <P as Camera>::Error;
+    fn grab(&mut self, now: Stamp) -> Result<Option<CameraFrame>, Self::Error> {
+        let Some(mut f) = Camera::grab(&mut self.inner, now)? else { return Ok(None) };
+        let p_drop = self.cfg.camera_drop.probability;
+        if let Some(a) = self.fault("camera_drop") {
+            if a.rng.uniform() < p_drop {
+                return Ok(None);
+            }
+        }
+        if self.is_on("camera_freeze") {
+            if let Some(last) = &self.last_frame {
+                let mut frozen = last.clone();
+                frozen.stamp = f.stamp;
+                return Ok(Some(frozen));
+            }
+        }
+        if self.is_on("camera_blackout") {
+            f.rgb.fill(1);
+        } else if self.is_on("camera_saturation") {
+            let (w, h) = (f.width as f64, f.height as f64);
+            let r2 = self.cfg.camera_saturation.fraction * w * h / std::f64::consts::PI;
+            for y in 0..f.height as usize {
+                for x in 0..f.width as usize {
+                    let (dx, dy) = (x as f64 + 0.5 - 0.5 * w, y as f64 + 0.5 - 0.5 * h);
+                    if dx * dx + dy * dy <= r2 {
+                        let i = 3 * (y * f.width as usize + x);
+                        if let Some(px) = f.rgb.get_mut(i..i + 3) {
+                            px.fill(255);
+                        }
+                    }
+                }
+            }
+        }
+        self.last_frame = Some(f.clone());
+        Ok(Some(f))
+    }
+}
+
+impl<P: Plant + FaultHooks> FbgInterrogator for FaultyPlant<P> {
+    type Error = <P as FbgInterrogator>::Error;
+    fn read(&mut self, now: Stamp) -> Result<Option<FbgSample>, Self::Error> {
+        let Some(mut s) = FbgInterrogator::read(&mut self.inner, now)? else { return Ok(None) };
+        let t = s.stamp.t_ns;
+        let n = s.wavelength_nm.len();
+        let cfg = self.cfg.clone();
+        for a in self.faults.iter_mut().filter(|a| a.name.starts_with("fbg_")) {
+            if a.name == "fbg_drift" {
+                // Accumulated over every episode so far (it does not cool back by itself).
+                let shift_nm = cfg.fbg_drift.pm_per_s * a.time_on_s(t) * 1e-3;
+                if shift_nm != 0.0 {
+                    s.wavelength_nm.iter_mut().for_each(|w| *w += shift_nm);
+                }
+                continue;
+            }
+            if !a.on(t) {
+                continue;
+            }
+            match a.name {
+                "fbg_dropout" => {
+                    let nc = s.n_cores.max(1);
+                    for j in 0..s.n_gratings {
+                        if a.rng.uniform() < cfg.fbg_dropout.fraction {
+                            for c in 0..nc {
+                                if let (Some(w), Some(v)) = (s.wavelength_nm.get_mut(j * nc + c), s.valid.get_mut(j * nc + c)) {
+                                    *w = f64::NAN;
+                                    *v = false;
+                                }
+                            }
+                        }
+                    }
+                }
+                "fbg_noise" => s.wavelength_nm.iter_mut().for_each(|w| *w += cfg.fbg_noise.noise_pm * 1e-3 * a.rng.normal()),
+                "fbg_non_finite" => {
+                    if a.rng.uniform() < cfg.fbg_non_finite.probability && n > 0 {
+                        for k in 0..(n / 10).max(1) {
+                            let i = (a.rng.next_u64() % n as u64) as usize;
+                            s.wavelength_nm[i] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][k % 3];
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(Some(s))
+    }
+}
+
+impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
+    type Error = <P as Motors>::Error;
+    fn state(&mut self) -> Result<MotorState, Self::Error> {
+        let mut m = Motors::state(&mut self.inner)?;
+        let g = self.cfg.encoder_glitch.clone();
+        if let Some(a) = self.fault("encoder_glitch") {
+            if a.rng.uniform() < g.probability {
+                let i = (g.axis.clamp(1, 3) - 1) as usize;
+                if g.non_finite {
+                    m.position[i] = if a.rng.uniform() < 0.5 { f64::NAN } else { f64::INFINITY };
+                    m.velocity[i] = f64::NAN;
+                } else {
+                    m.position[i] += if a.rng.uniform() < 0.5 { -g.jump } else { g.jump };
+                }
+            }
+        }
+        Ok(m)
+    }
+
+    fn command(&mut self, cmd: &MotorCommand) -> Result<(), Self::Error> {
+        let mut cmd = cmd.clone();
+        if self.stall_emulated {
+            cmd.velocity[(self.cfg.motor_stall.axis.clamp(1, 3) - 1) as usize] = 0.0;
+        }
+        if self.is_on("command_latency") || !self.queue.is_empty() {
+            let delay = if self.is_on("command_latency") { Stamp::ns_from_seconds(self.cfg.command_latency.latency_s) } else { 0 };
+            self.queue.push_back((self.now_ns.saturating_add(delay), cmd));
+            let mut due = None;
+            while self.queue.front().is_some_and(|(t, _)| *t <= self.now_ns) {
+                due = self.queue.pop_front().map(|(_, c)| c);
+            }
+            return match due {
+                Some(c) => Motors::command(&mut self.inner, &c),
+                None => Ok(()),
+            };
+        }
+        Motors::command(&mut self.inner, &cmd)
+    }
+
+    fn halt(&mut self) -> Result<(), Self::Error> {
+        // A halt is immediate: it does not queue behind delayed commands.
+        self.queue.clear();
+        Motors::halt(&mut self.inner)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules_are_seeded_and_bounded() {
+        let s = Schedule { start_s: 1.0, duration_s: 0.5, rate_per_s: 0.5 };
+        let a = s.episodes(&mut SimRng::new(3).fork("faults.x"), 60_000_000_000);
+        let b = s.episodes(&mut SimRng::new(3).fork("faults.x"), 60_000_000_000);
+        assert_eq!(a, b);
+        assert!(a.len() > 10 && a.len() < 50, "{} episodes in 60 s at 0.5/s", a.len());
+        assert!(a.windows(2).all(|w| w[1].0 >= w[0].1), "episodes do not overlap");
+        assert!(a[0].0 > 1_000_000_000);
+        let one = Schedule { start_s: 2.0, duration_s: 1.0, rate_per_s: 0.0 }.episodes(&mut SimRng::new(1), 10);
+        assert_eq!(one, vec![(2_000_000_000, 3_000_000_000)]);
+        assert!(Schedule { start_s: 2.0, duration_s: 0.0, rate_per_s: 1.0 }.episodes(&mut SimRng::new(1), 10).is_empty());
+    }
+
+    #[test]
+    fn every_field_is_documented_and_validated() {
+        let text = toml::to_string(&FaultsConfig::default()).unwrap();
+        let mut table = String::new();
+        for line in text.lines() {
+            let t = line.trim();
+            if let Some(h) = t.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                table = format!("faults.{h}");
+                assert!(field_doc(&table).is_some(), "{table}");
+            } else if let Some((k, _)) = t.split_once('=') {
+                let p = format!("{table}.{}", k.trim());
+                assert!(field_doc(&p).is_some(), "{p}");
+            }
+        }
+        assert!(FaultsConfig::default().validate().is_ok());
+        let mut c = FaultsConfig::default();
+        c.motor_stall.axis = 4;
+        assert_eq!(c.validate().unwrap_err().0, "faults.motor_stall.axis");
+        c = FaultsConfig::default();
+        c.camera_drop.duration_s = f64::NAN;
+        assert_eq!(c.validate().unwrap_err().0, "faults.camera_drop.duration_s");
+    }
+}
