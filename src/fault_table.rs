@@ -33,7 +33,7 @@ pub struct TableConfig {
 
 impl Default for TableConfig {
     fn default() -> Self {
-        Self { advance_m: 0.10, onset_s: 3.0, duration_s: 3.0, time_limit_s: 60.0 }
+        Self { advance_m: 0.10, onset_s: 6.0, duration_s: 3.0, time_limit_s: 60.0 }
     }
 }
 

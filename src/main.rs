@@ -105,9 +105,9 @@ enum Command {
     Phantom(PhantomCmd),
     /// Inject each fault class into a shortened Task 3 run and print what happened.
     Faults {
-        /// Scenario to start from (default: the built-in Task 3 scenario).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
+        /// Scenario to start from.
+        #[arg(long, default_value = "scenarios/task3.toml")]
+        scenario: PathBuf,
         /// Progress each run must make beyond the initial insertion, m.
         #[arg(long, default_value_t = 0.10)]
         advance_m: f64,
@@ -291,10 +291,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Faults { scenario, advance_m, only, json } => {
-            let (s, base) = match scenario {
-                Some(p) => load(&p)?,
-                None => (default_task3(), PathBuf::from(".")),
-            };
+            let (s, base) = load(&scenario)?;
             endotwin::guard::install_interrupt_handler()?;
             let t = endotwin::fault_table::TableConfig { advance_m, ..Default::default() };
             let mut rows = vec![];
