@@ -131,7 +131,7 @@ fault!(
 fault!(
     /// The insertion wheels lose grip on the shaft.
     WheelSlip { /// Remaining grip, fraction of the configured mu N.
-    grip: f64 = 0.05 });
+    grip: f64 = 0.0 });
 fault!(
     /// Encoder readings that jump (or are non-finite).
     EncoderGlitch {

@@ -351,9 +351,9 @@ impl Scenario {
                 return f(name, format!("must be positive, got {v}"));
             }
         }
-        self.safety.supervisor.validate().map_err(|m| {
-            let field = m.split_whitespace().next().unwrap_or("safety.supervisor").trim_end_matches(':').to_string();
-            (field, m)
+        self.safety.supervisor.validate().map_err(|m| match m.split_once(": ") {
+            Some((field, why)) => (field.to_string(), why.to_string()),
+            None => ("safety.supervisor".to_string(), m),
         })?;
         self.faults.validate()?;
         self.controller.validate().map_err(|m| {

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use endotwin::faults::{FaultsConfig, FaultyPlant};
+use endotwin::faults::FaultyPlant;
 use endotwin::runner::Plant;
 use endotwin::scenario::Scenario;
 use endotwin::twin_run::{build, run_scenario, RunOptions};
@@ -36,4 +36,71 @@ fn a_stalled_motor_does_not_follow_and_wheel_slip_loses_travel() {
         Motors::command(&mut p, &MotorCommand { stamp: Stamp::new(k * period, k), velocity: [0.0, 0.0, 0.01] }).unwrap();
     }
     assert!(Motors::state(&mut p).unwrap().position[2] > q0 + 0.003, "after the episode the axis follows again");
+}
+
+fn column(trace: &str, name: &str) -> Vec<String> {
+    let mut r = csv::Reader::from_reader(trace.as_bytes());
+    let i = r.headers().unwrap().iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"));
+    r.records().map(|x| x.unwrap().get(i).unwrap().to_string()).collect()
+}
+
+#[test]
+fn non_finite_sensor_values_never_reach_a_command() {
+    let (mut s, dir) = task3();
+    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.03);
+    s.faults.fbg_non_finite.start_s = 0.5;
+    s.faults.fbg_non_finite.duration_s = 2.0;
+    s.faults.fbg_non_finite.probability = 0.5;
+    s.faults.encoder_glitch.start_s = 2.0;
+    s.faults.encoder_glitch.duration_s = 0.1;
+    s.faults.encoder_glitch.non_finite = true;
+    s.faults.encoder_glitch.probability = 1.0;
+    let r = run_scenario(&s, &dir, &RunOptions::default()).expect("the run completes");
+    let m = &r.metrics;
+    assert!(m.success || m.reason.starts_with("stopped safely"), "{}", m.reason);
+    for c in ["cmd1_rad_s", "cmd2_rad_s", "cmd3_m_s"] {
+        assert!(column(&r.trace, c).iter().all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "column {c} has a non-finite command");
+    }
+    let det = column(&r.trace, "detections").join(" ");
+    assert!(det.contains("fbg_non_finite"), "the corrupt wavelengths were seen");
+    assert!(det.contains("motor_non_finite"), "the corrupt encoder reading was seen");
+}
+
+#[test]
+fn a_blackout_holds_the_motors_then_navigation_resumes() {
+    let (mut s, dir) = task3();
+    s.faults.camera_blackout.start_s = 3.0;
+    s.faults.camera_blackout.duration_s = 2.0;
+    let r = run_scenario(&s, &dir, &RunOptions::default()).expect("the run completes");
+    assert!(r.metrics.success, "{}", r.metrics.reason);
+    let t: Vec<f64> = column(&r.trace, "t_ns").iter().map(|v| v.parse::<f64>().unwrap() * 1e-9).collect();
+    let mode = column(&r.trace, "supervisor_mode");
+    let cmd: Vec<f64> = column(&r.trace, "cmd3_m_s").iter().map(|v| v.parse().unwrap()).collect();
+    let held: Vec<usize> = (0..t.len()).filter(|&i| mode[i] == "hold").collect();
+    assert!(!held.is_empty(), "the supervisor held the motors");
+    assert!(held.iter().all(|&i| t[i] > 3.4 && t[i] < 5.1 && cmd[i] == 0.0), "held only during the blackout, with insertion stopped");
+    assert!(mode.iter().zip(&t).all(|(m, t)| *t < 3.0 || *t > 5.4 || m != "nominal"), "no nominal steps during the blackout (and 0.4 s after)");
+}
+
+#[test]
+fn a_crashed_run_leaves_a_readable_partial_trace() {
+    let (s, dir) = task3();
+    let out = std::env::temp_dir().join(format!("endotwin-crash-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let opts = RunOptions { out: Some(out.clone()), panic_at_s: Some(1.0), ..Default::default() };
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_scenario(&s, &dir, &opts)));
+    assert!(r.is_err(), "the injected crash panicked");
+    let text = std::fs::read_to_string(out.join("trace.csv")).expect("trace.csv is there");
+    let mut rdr = csv::Reader::from_reader(text.as_bytes());
+    let cols = rdr.headers().unwrap().len();
+    let rows: Vec<csv::StringRecord> = rdr.records().map(|x| x.expect("every row parses")).collect();
+    let period = s.control_period_ns();
+    let want = (0u64..).take_while(|k| k * period < 1_000_000_000).count();
+    assert_eq!(rows.len(), want, "one row per step up to the crash at 1 s");
+    assert!(rows.iter().all(|x| x.len() == cols));
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(m["complete"], false);
+    assert_eq!(m["ending"], "panic");
+    assert_eq!(m["trace_rows"], want as u64);
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -14,8 +14,8 @@
 //!      the motors moved) or stale (its stamp does not advance) is dropped, as if it had not
 //!      arrived; the navigator holds its last feature.
 //!    * FBG: a non-finite wavelength is flagged invalid; a sample with too few valid gratings,
-//!      the wrong layout, a stamp that does not advance, or a median jump from the last
-//!      accepted sample beyond [`SupervisorParams::fbg_jump_pm`] (a noise burst) is dropped.
+//!      the wrong layout, a stamp that does not advance, or a median jump from the sample
+//!      before it beyond [`SupervisorParams::fbg_jump_pm`] (a noise burst) is dropped.
 //!      A common-mode shift beyond [`SupervisorParams::fbg_drift_pm`] is reported as
 //!      temperature drift (the shape sensor compensates it with the central core).
 //! 2. [`Supervisor::supervise`] turns the navigator's command into the command sent:
@@ -65,11 +65,12 @@ pub struct SupervisorParams {
     pub frozen_motion: f64,
     /// An FBG sample with fewer valid gratings than this fraction is dropped.
     pub fbg_min_valid_fraction: f64,
-    /// An FBG sample whose median wavelength change from the last accepted one exceeds this
-    /// (pm) is a noise burst and is dropped.
+    /// An FBG sample whose median wavelength change from the sample before it exceeds this
+    /// (pm, plus `fbg_jump_rate_pm_s` times the gap) is a noise burst and is dropped: at the
+    /// interrogator's rate a real bend moves the wavelengths smoothly, noise does not.
     pub fbg_jump_pm: f64,
-    /// Seconds after which the jump test re-baselines (an old reference is not compared).
-    pub fbg_rebaseline_s: f64,
+    /// Wavelength change per second of gap between samples admitted by the jump test, pm/s.
+    pub fbg_jump_rate_pm_s: f64,
     /// Common-mode wavelength shift from the first sample (pm) reported as temperature drift.
     pub fbg_drift_pm: f64,
     /// An axis commanded above 5 % of its speed limit that does not move for this long has
@@ -99,7 +100,7 @@ impl Default for SupervisorParams {
             frozen_motion: 1e-3,
             fbg_min_valid_fraction: 0.5,
             fbg_jump_pm: 30.0,
-            fbg_rebaseline_s: 0.25,
+            fbg_jump_rate_pm_s: 500.0,
             fbg_drift_pm: 80.0,
             stall_detect_s: 0.5,
             lag_detect_s: 0.1,
@@ -121,7 +122,7 @@ impl SupervisorParams {
             ("blackout_mean_grey", self.blackout_mean_grey),
             ("frozen_motion", self.frozen_motion),
             ("fbg_jump_pm", self.fbg_jump_pm),
-            ("fbg_rebaseline_s", self.fbg_rebaseline_s),
+            ("fbg_jump_rate_pm_s", self.fbg_jump_rate_pm_s),
             ("fbg_drift_pm", self.fbg_drift_pm),
             ("stall_detect_s", self.stall_detect_s),
             ("lag_detect_s", self.lag_detect_s),
@@ -514,13 +515,16 @@ impl Supervisor {
             self.detect(Detection::FbgDropout);
         }
         let t = s.stamp.t_ns;
-        if let Some((t_ref, w_ref, v_ref)) = &self.state.fbg_ref {
-            if (t.saturating_sub(*t_ref) as f64) * 1e-9 <= self.params.fbg_rebaseline_s {
-                let d: Vec<f64> = (0..n).filter(|&i| s.valid[i] && v_ref[i]).map(|i| (s.wavelength_nm[i] - w_ref[i]).abs() * 1e3).collect();
-                if median(d).is_some_and(|m| m > self.params.fbg_jump_pm) {
-                    self.detect(Detection::FbgNoiseBurst);
-                    return None;
-                }
+        // The jump test compares with the sample just before (accepted or not), so a burst is
+        // rejected throughout and the first clean pair after it is accepted again.
+        let prev = self.state.fbg_ref.replace((t, s.wavelength_nm.clone(), s.valid.clone()));
+        self.state.fbg_last_ns = Some(t);
+        if let Some((t_ref, w_ref, v_ref)) = prev {
+            let gap_s = t.saturating_sub(t_ref) as f64 * 1e-9;
+            let d: Vec<f64> = (0..n).filter(|&i| s.valid[i] && v_ref[i]).map(|i| (s.wavelength_nm[i] - w_ref[i]).abs() * 1e3).collect();
+            if median(d).is_some_and(|m| m > self.params.fbg_jump_pm + self.params.fbg_jump_rate_pm_s * gap_s) {
+                self.detect(Detection::FbgNoiseBurst);
+                return None;
             }
         }
         match &self.state.fbg_first {
@@ -536,8 +540,6 @@ impl Supervisor {
             }
         }
         self.state.fbg_layout = Some(layout);
-        self.state.fbg_last_ns = Some(t);
-        self.state.fbg_ref = Some((t, s.wavelength_nm.clone(), s.valid.clone()));
         Some(s)
     }
 
