@@ -803,6 +803,22 @@ mod tests {
     }
 
     #[test]
+    fn fbg_noise_bursts_are_dropped_and_clean_samples_return() {
+        let mut s = Supervisor::new(SupervisorParams::default(), limits());
+        let sample = |k: u64, noise_pm: f64| {
+            // A slow bend (2 pm/ms on every grating) plus alternating noise.
+            let w = (0..40).map(|i| 1530.0 + 0.002 * k as f64 + 1e-3 * noise_pm * if (i + k) % 2 == 0 { 1.0 } else { -1.0 }).collect();
+            FbgSample { stamp: Stamp::new(k * 1_000_000, k), n_cores: 4, n_gratings: 10, wavelength_nm: w, valid: vec![true; 40] }
+        };
+        let mut f = frame(0, [0.0, 0.0, 0.1], 100);
+        f.fbg = (0..10).map(|k| sample(k, 1.0)).chain((10..20).map(|k| sample(k, 80.0))).chain((20..30).map(|k| sample(k, 1.0))).collect();
+        let out = s.check_inputs(f);
+        let kept: Vec<u64> = out.fbg.iter().map(|x| x.stamp.seq).collect();
+        assert_eq!(kept, (0..10).chain(21..30).collect::<Vec<_>>(), "the burst and the first sample after it are dropped");
+        assert!(s.state.detections.contains(&Detection::FbgNoiseBurst));
+    }
+
+    #[test]
     fn energy_limit_halts() {
         let mut s = Supervisor::new(SupervisorParams::default(), limits());
         let f = s.check_inputs(frame(0, [0.0, 0.0, 0.1], 100));
