@@ -107,7 +107,7 @@ fault!(
 fault!(
     /// Specular glare: a saturated disc over part of the image.
     CameraSaturation { /// Fraction of the image area saturated.
-    fraction: f64 = 0.5 });
+    fraction: f64 = 0.9 });
 fault!(
     /// Gratings whose peaks the interrogator does not find (NaN wavelength, invalid).
     FbgDropout { /// Fraction of the gratings lost in each sample.

@@ -96,7 +96,7 @@ impl Default for SupervisorParams {
             retract_speed_m_s: 0.005,
             retract_distance_m: 0.02,
             blackout_mean_grey: 4.0,
-            saturated_fraction: 0.25,
+            saturated_fraction: 0.75,
             frozen_motion: 1e-3,
             fbg_min_valid_fraction: 0.5,
             fbg_jump_pm: 30.0,
