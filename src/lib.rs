@@ -15,6 +15,10 @@
 //! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7.
 //! * [`loop_profile`]: where the closed loop's wall time goes (`endotwin bench loop`).
 //! * [`depth_eval`]: VDEN against the renderer's truth on held-out views (`endotwin depth-eval`).
+//! * [`faults`]: fault injection (`[faults]`) as a wrapper around any plant.
+//! * [`safety`]: the supervisor's scenario settings and `endotwin faults` (the fault table).
+//! * [`fault_table`]: `endotwin faults`, each fault class in a shortened Task 3 run.
+//! * [`guard`]: outputs flushed on every ending (success, failure, error, panic, Ctrl-C).
 
 
 #![warn(missing_docs)]
@@ -23,6 +27,9 @@ pub mod bench;
 pub mod depth_eval;
 pub mod emulate;
 pub mod experiment;
+pub mod fault_table;
+pub mod faults;
+pub mod guard;
 pub mod loop_profile;
 pub mod metrics;
 pub mod plots;
@@ -31,6 +38,7 @@ pub mod record_twin;
 pub mod robot;
 pub mod robot_config;
 pub mod runner;
+pub mod safety;
 pub mod scenario;
 pub mod twin_run;
 pub mod validate_fbg;

@@ -235,6 +235,21 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         threads: usize,
     },
+    /// Inject each fault class into a shortened Task 3 run and print what happened.
+    Faults {
+        /// Scenario to start from.
+        #[arg(long, default_value = "scenarios/task3.toml")]
+        scenario: PathBuf,
+        /// Progress each run must make beyond the initial insertion, m.
+        #[arg(long, default_value_t = 0.10)]
+        advance_m: f64,
+        /// Only these faults (comma-separated; default: all, and the baseline `none`).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -338,7 +353,9 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 }),
                 out: out.clone(),
                 rrd: rrd.clone(),
+                ..Default::default()
             };
+            endotwin::guard::install_interrupt_handler()?;
             let r = twin_run::run_scenario(&s, &base, &opts)?;
             let m = &r.metrics;
             if json {
@@ -486,6 +503,29 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 print!("{}", r.summary());
             }
             Ok(ExitCode::SUCCESS)
+    },
+        Command::Faults { scenario, advance_m, only, json } => {
+            let (s, base) = load(&scenario)?;
+            endotwin::guard::install_interrupt_handler()?;
+            let t = endotwin::fault_table::TableConfig { advance_m, ..Default::default() };
+            let mut rows = vec![];
+            for f in endotwin::fault_table::fault_names() {
+                if !only.is_empty() && !only.iter().any(|o| o == f) {
+                    continue;
+                }
+                if endotwin::guard::interrupted() {
+                    break;
+                }
+                let row = endotwin::fault_table::run_row(&s, &base, f, &t)?;
+                eprintln!("faults: {:<20} {} ({})", row.fault, row.outcome, row.reason);
+                rows.push(row);
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                print!("{}", endotwin::fault_table::format_table(&rows));
+            }
+            Ok(if endotwin::fault_table::pass(&rows) { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {
             let (s, base) = load(&scenario)?;
