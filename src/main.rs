@@ -215,6 +215,9 @@ enum Command {
         /// Override goal.time_limit_s (control seconds).
         #[arg(long)]
         time_limit: Option<f64>,
+        /// Write a rerun recording of the session (the twin's layout, without truth).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
         /// Print the metrics as JSON.
         #[arg(long)]
         json: bool,
@@ -469,7 +472,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             println!("emulator stopped ({}): world {:.1} s, progress {:.3} m (from {:.3}), max lag {:.0} ms", m.stop_reason, m.world_time_s, m.progress_m, m.start_progress_m, m.max_lag_ms);
             Ok(ExitCode::SUCCESS)
         }
-        Command::Robot { config, out, insertion_goal, time_limit, json } => {
+        Command::Robot { config, out, insertion_goal, time_limit, rrd, json } => {
             let mut cfg = endotwin::robot_config::RobotConfig::load(&config)?;
             if let Some(g) = insertion_goal {
                 anyhow::ensure!(g.is_finite() && g > 0.0, "--insertion-goal must be positive, got {g}");
@@ -480,7 +483,11 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                 cfg.goal.time_limit_s = t;
             }
             let base = Scenario::base_dir(&config);
-            let r = endotwin::robot::run(&cfg, &base, endotwin::robot::RobotOptions { out: out.clone(), ..Default::default() })?;
+            let recorder = match &rrd {
+                Some(p) => Some(Box::new(endotwin::robot::RrdSessionRecorder::create(p, &cfg)?) as Box<dyn endotwin::robot::SessionRecorder>),
+                None => None,
+            };
+            let r = endotwin::robot::run(&cfg, &base, endotwin::robot::RobotOptions { out: out.clone(), recorder, ..Default::default() })?;
             let m = &r.metrics;
             if json {
                 println!("{}", serde_json::to_string_pretty(m)?);

@@ -740,7 +740,7 @@ mod tests {
         let mut rec = Recorder::create(&file, setup(false)).unwrap();
         for k in 0..5 {
             let (frame, step, sent) = robot_step(k);
-            rec.log_step(&StepRecord { k, frame: &frame, step: &step, sent: &sent, supervised: false }, None).unwrap();
+            rec.log_step(&StepRecord { k, frame: &frame, step: &step, sent: &sent, supervised: false, supervisor: &endotwin_controller::supervisor::SupervisorReport::default() }, None).unwrap();
         }
         let st = rec.finish("success: unit").unwrap();
         assert_eq!((st.steps, st.images), (5, 5));

@@ -545,6 +545,44 @@ pub trait SessionRecorder {
     fn finish(&mut self) -> Result<()>;
 }
 
+/// The rerun recording of a robot session: the twin's layout (src/record.rs) without truth,
+/// so a robot session and a twin run can be viewed side by side.
+pub struct RrdSessionRecorder {
+    rec: Option<crate::record::Recorder>,
+}
+
+impl RrdSessionRecorder {
+    /// Creates `path` for a session of `cfg` (the camera pose comes from the FBG tip frame
+    /// placed at the fibre's base, which on the robot is the fibre's own frame).
+    pub fn create(path: &Path, cfg: &RobotConfig) -> Result<Self> {
+        let setup = crate::record::RecordingSetup {
+            name: format!("{} {} (robot)", cfg.name, cfg.controller.method.name()),
+            with_truth: false,
+            depth_source: format!("{:?}", cfg.depth.source).to_lowercase(),
+            intrinsics: cfg.camera.intrinsics.clone(),
+            centred_error: cfg.controller.insertion.centred_error,
+            fibre_base: nalgebra::Isometry3::identity(),
+            jpeg_quality: 85,
+        };
+        Ok(Self { rec: Some(crate::record::Recorder::create(path, setup)?) })
+    }
+}
+
+impl SessionRecorder for RrdSessionRecorder {
+    fn step(&mut self, rec: &StepRecord<'_>, _sent: &[f64; 3]) -> Result<()> {
+        match self.rec.as_mut() {
+            Some(r) => r.log_step(rec, None),
+            None => Ok(()),
+        }
+    }
+    fn finish(&mut self) -> Result<()> {
+        match self.rec.take() {
+            Some(r) => r.finish("robot session ended").map(|_| ()),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Options of `endotwin robot`.
 #[derive(Default)]
 pub struct RobotOptions {

@@ -137,6 +137,8 @@ fn robot_against_emulator_matches_the_twin_run() {
         .arg(&robot_toml)
         .arg("--out")
         .arg(&rob_out)
+        .arg("--rrd")
+        .arg(dir.join("robot.rrd"))
         .args(["--insertion-goal", &goal_q3.to_string(), "--time-limit", &ROBOT_TIME_LIMIT_S.to_string()])
         .stdout(fs::File::create(dir.join("robot.log")).unwrap())
         .stderr(fs::File::create(dir.join("robot.err")).unwrap())
@@ -157,6 +159,13 @@ fn robot_against_emulator_matches_the_twin_run() {
     assert!(!trace.lines().next().unwrap().contains("progress"), "the robot trace has no truth columns");
     assert_eq!(rob["depth_source"], "shading");
     assert_eq!(rob["success"], true);
+    // The session's recording: the twin's layout without truth, on both timelines.
+    let rrd = endotwin::record::inspect(&dir.join("robot.rrd")).expect("the robot's recording decodes");
+    for e in ["world/scope/fbg", "world/camera", "world/camera/image", "world/camera/depth/vden", "world/camera/roi/current"] {
+        assert!(rrd.entities.keys().any(|k| k.trim_start_matches('/').starts_with(e)), "robot recording lacks {e}: {:?}", rrd.entities.keys());
+    }
+    assert!(!rrd.entities.keys().any(|k| k.contains("truth")), "a robot recording has no truth: {:?}", rrd.entities.keys());
+    assert!(rrd.timelines.contains("sim_time") && rrd.timelines.contains("frame"), "timelines {:?}", rrd.timelines);
 
     let figures = [
         ("T_in (s)", f(&run, "t_in_s"), f(&rob, "t_in_s")),

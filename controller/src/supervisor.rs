@@ -694,7 +694,7 @@ mod tests {
 
     fn step(stamp: Stamp, v: [f64; 3], found: bool) -> Step {
         let tel = Telemetry { y: found.then_some([8.0, 8.0]), roi_found: Some(found), law: Law::VelocityLaw, ..Default::default() };
-        Step { command: MotorCommand { stamp, velocity: v }, telemetry: tel, roi: None, depth: None }
+        Step { command: MotorCommand { stamp, velocity: v }, telemetry: tel, roi: None, depth: None, shape: None }
     }
 
     #[test]

@@ -233,7 +233,7 @@ fn environment(library: &Path) -> Result<ort::environment::Environment, DepthErr
     let r = ENVIRONMENT.get_or_init(|| {
         if !library.is_file() {
             return Err(format!(
-                "{}: ONNX Runtime library not found (set ORT_DYLIB_PATH or depth.ort_library; scripts/setup.sh installs it)",
+                "{}: ONNX Runtime library not found (set ORT_DYLIB_PATH; scripts/setup.sh installs it)",
                 library.display()
             ));
         }
@@ -252,7 +252,7 @@ pub fn library_path(cfg: &VdenConfig) -> Result<PathBuf, DepthError> {
     match &cfg.ort_library {
         Some(p) => Ok(p.clone()),
         None => std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from).ok_or_else(|| {
-            DepthError::Model("ONNX Runtime library not set: ORT_DYLIB_PATH is unset (run `eval \"$(scripts/setup.sh)\"`) and depth.ort_library is not given".into())
+            DepthError::Model("ONNX Runtime library not set: ORT_DYLIB_PATH is unset (run `eval \"$(scripts/setup.sh)\"`)".into())
         }),
     }
 }
