@@ -654,17 +654,13 @@ pub struct RobotMetrics {
 /// The robot trace's columns (one row per step; no truth).
 pub const ROBOT_TRACE_HEADER: &str = "t_ns,seq,late_ms,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,sent1_rad_s,sent2_rad_s,sent3_m_s,supervised,inhibit,law,camera,fbg_samples,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error";
 
-fn opt(v: Option<f64>) -> String {
-    v.map(|x| x.to_string()).unwrap_or_default()
-}
-
 fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
     let m = &r.frame.motors;
     let t = &r.step.telemetry;
     let inh = p.inhibit;
     let code = (inh.overrun as u8) | (inh.energy as u8) << 1 | (inh.lumen as u8) << 2;
     format!(
-        "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{}",
         r.frame.stamp.t_ns,
         r.frame.stamp.seq,
         p.late_ms,
@@ -685,18 +681,7 @@ fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
         t.law,
         r.frame.camera.is_some() as u8,
         r.frame.fbg.len(),
-        t.roi_found.map(|b| (b as u8).to_string()).unwrap_or_default(),
-        opt(t.y.map(|y| y[0])),
-        opt(t.y.map(|y| y[1])),
-        opt(t.e_px.map(|e| e[0])),
-        opt(t.e_px.map(|e| e[1])),
-        t.insertion_scale,
-        opt(t.mpc_cost),
-        t.mpc_iterations,
-        t.fallback.is_some() as u8,
-        opt(t.energy_fbg_j),
-        opt(t.energy_predicted_j),
-        opt(t.shape_flow_error),
+        crate::twin_run::telemetry_columns(t),
     )
 }
 

@@ -143,6 +143,27 @@ pub fn build_with(s: &Scenario, base_dir: &Path, wrap: impl FnOnce(Box<dyn Depth
 /// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
 pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m";
 
+/// The controller's telemetry columns of a trace row, shared by the twin's and the robot's
+/// traces: `roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,
+/// fallback,energy_fbg_j,energy_predicted_j,shape_flow_error` (empty where absent).
+pub fn telemetry_columns(t: &endotwin_controller::Telemetry) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{}",
+        t.roi_found.map(|b| (b as u8).to_string()).unwrap_or_default(),
+        opt(t.y.map(|y| y[0])),
+        opt(t.y.map(|y| y[1])),
+        opt(t.e_px.map(|e| e[0])),
+        opt(t.e_px.map(|e| e[1])),
+        t.insertion_scale,
+        opt(t.mpc_cost),
+        t.mpc_iterations,
+        t.fallback.is_some() as u8,
+        opt(t.energy_fbg_j),
+        opt(t.energy_predicted_j),
+        opt(t.shape_flow_error),
+    )
+}
+
 fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
 }
@@ -154,7 +175,7 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
     let tip = truth.camera.translation.vector;
     let fmax = truth.contacts.iter().map(|c| c.normal_force_n).fold(0.0, f64::max);
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.frame.stamp.t_ns,
         r.frame.stamp.seq,
         m.position[0],
@@ -168,18 +189,7 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
         r.sent.velocity[2],
         r.supervised as u8,
         t.law,
-        t.roi_found.map(|b| (b as u8).to_string()).unwrap_or_default(),
-        opt(t.y.map(|y| y[0])),
-        opt(t.y.map(|y| y[1])),
-        opt(t.e_px.map(|e| e[0])),
-        opt(t.e_px.map(|e| e[1])),
-        t.insertion_scale,
-        opt(t.mpc_cost),
-        t.mpc_iterations,
-        t.fallback.is_some() as u8,
-        opt(t.energy_fbg_j),
-        opt(t.energy_predicted_j),
-        opt(t.shape_flow_error),
+        telemetry_columns(t),
         tip[0],
         tip[1],
         tip[2],
