@@ -16,7 +16,7 @@ use endotwin_controller::NavigatorParams;
 use endotwin_hal::{CameraIntrinsics, MotorLimits};
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::{default_motor_limits, ScenarioError};
+use crate::scenario::{default_motor_limits, line_of, line_of_field, ScenarioError};
 
 /// The whole robot configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -305,36 +305,6 @@ impl Default for RobotDepth {
     fn default() -> Self {
         Self { source: RobotDepthSource::Shading, model: PathBuf::from("assets/vden-small.onnx"), threads: 1, shading: ShadingParams::default() }
     }
-}
-
-/// 1-based line of a byte offset.
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
-}
-
-/// Best-effort line of a dotted field: `key =` inside its `[table]` (or the header).
-fn line_of_field(text: &str, field: &str) -> Option<usize> {
-    let (table, key) = field.rsplit_once('.').unwrap_or(("", field));
-    let mut current = String::new();
-    let mut table_line = None;
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if let Some(h) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-            current = h.trim_matches(|c| c == '[' || c == ']').trim().to_string();
-            if current == table {
-                table_line = Some(i + 1);
-            }
-            continue;
-        }
-        if current == table {
-            if let Some((k, _)) = line.split_once('=') {
-                if k.trim() == key {
-                    return Some(i + 1);
-                }
-            }
-        }
-    }
-    table_line
 }
 
 impl RobotConfig {

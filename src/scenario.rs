@@ -204,13 +204,13 @@ impl fmt::Display for ScenarioError {
 impl std::error::Error for ScenarioError {}
 
 /// 1-based line of a byte offset.
-fn line_of(text: &str, offset: usize) -> usize {
+pub(crate) fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
 }
 
 /// Best-effort line of a dotted field path: the line of `key =` inside the `[table]` header
 /// that holds it (or of the table header itself).
-fn line_of_field(text: &str, field: &str) -> Option<usize> {
+pub(crate) fn line_of_field(text: &str, field: &str) -> Option<usize> {
     let (table, key) = match field.rsplit_once('.') {
         Some((t, k)) => (t, k),
         None => ("", field),
