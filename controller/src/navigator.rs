@@ -67,6 +67,13 @@ pub enum NavigatorError {
 pub trait ShapeSensor {
     /// Processes one sample; `None` when no estimate could be made from it.
     fn update(&mut self, sample: &FbgSample) -> Option<ShapeEstimate>;
+
+    /// Processes every sample in order and returns the newest estimate (`None` if none could
+    /// be made). The default calls [`ShapeSensor::update`] on each; a sensor whose estimate is
+    /// costlier than its filtering builds it once.
+    fn update_all(&mut self, samples: &[FbgSample]) -> Option<ShapeEstimate> {
+        samples.iter().fold(None, |last, sample| self.update(sample).or(last))
+    }
 }
 
 /// One camera frame's feature measurement (what perception hands to the control core).
@@ -297,7 +304,7 @@ impl Navigator {
         // Every sample since the last step goes through the filter, in order; the newest
         // estimate is used.
         let shape = match self.shape_sensor.as_mut() {
-            Some(sensor) => frame.fbg.iter().fold(None, |last, sample| sensor.update(sample).or(last)),
+            Some(sensor) => sensor.update_all(&frame.fbg),
             None => None,
         };
         self.step_with_shape(frame, shape.as_ref())

@@ -207,7 +207,7 @@ impl Twin {
             self.body.step(self.command);
             self.t_ns += self.dt_ns;
             if self.next_fibre_ns <= self.t_ns {
-                let strain = self.body.truth().strain;
+                let strain = self.body.strain();
                 while self.next_fibre_ns <= self.t_ns {
                     self.sample_fibre(self.next_fibre_ns, &strain);
                     self.next_fibre_ns += self.fibre_period_ns;
@@ -234,7 +234,7 @@ impl Camera for Twin {
         if now.t_ns < self.next_camera_ns {
             return Ok(None);
         }
-        let pose = self.body.truth().camera;
+        let pose = self.body.camera_pose();
         let stamp = Stamp::new(now.t_ns, self.camera_seq);
         let out = self.renderer.render(&pose, stamp, &mut self.rng_camera).map_err(|e| TwinError::new("twin camera", ErrorKind::Other, e))?;
         self.camera_seq += 1;
@@ -252,7 +252,7 @@ impl FbgInterrogator for Twin {
     type Error = TwinError;
     fn read(&mut self, _now: Stamp) -> Result<Option<FbgSample>, TwinError> {
         if self.fibre_seq == 0 {
-            let strain = self.body.truth().strain;
+            let strain = self.body.strain();
             self.sample_fibre(self.t_ns, &strain);
             self.next_fibre_ns = self.t_ns + self.fibre_period_ns;
         }

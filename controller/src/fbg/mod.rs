@@ -398,6 +398,27 @@ impl FbgShapeSensor {
     /// dropped gratings and gated outliers give an estimate flagged `degraded` in which the
     /// affected gratings carry their prediction.
     pub fn update(&mut self, sample: &FbgSample) -> Result<ShapeEstimate, FbgError> {
+        self.fuse(sample)?;
+        Ok(self.estimate_now(sample.stamp))
+    }
+
+    /// Fuses every sample of `samples` in order and returns the estimate after the last usable
+    /// one: the same estimate as calling [`FbgShapeSensor::update`] on each (a sample that
+    /// fails its layout check changes nothing), but the shape and energy (steps 5-6) are built
+    /// once, not per sample. `None` when no sample was usable.
+    pub fn update_all(&mut self, samples: &[FbgSample]) -> Option<ShapeEstimate> {
+        let mut last = None;
+        for sample in samples {
+            if self.fuse(sample).is_ok() {
+                last = Some(sample.stamp);
+            }
+        }
+        last.map(|stamp| self.estimate_now(stamp))
+    }
+
+    /// Steps 1-4 of [`FbgShapeSensor::update`]: strain, least squares, torsion window and the
+    /// per-grating Kalman filters.
+    fn fuse(&mut self, sample: &FbgSample) -> Result<(), FbgError> {
         sample.check(&self.cal)?;
         let nc = self.cal.n_cores();
         let ng = self.cal.n_gratings();
@@ -521,14 +542,18 @@ impl FbgShapeSensor {
             self.bridged[j] = !self.filters[j].initialised || self.missing_run[j] > self.params.max_carry_samples;
         }
         report.bridged = self.bridged.iter().filter(|b| **b).count();
-        let (kappa_g, tau_g) = self.grating_fields(0.0);
         self.report = report;
+        Ok(())
+    }
 
-        // 5-6: fields at the nodes, frames, shape, energy.
-        let mut est = self.build_estimate(sample.stamp, &kappa_g, &tau_g, report.degraded());
+    /// Steps 5-6 of [`FbgShapeSensor::update`]: fields at the nodes, frames, shape, energy,
+    /// from the filters' current state, stamped `stamp`.
+    fn estimate_now(&mut self, stamp: Stamp) -> ShapeEstimate {
+        let (kappa_g, tau_g) = self.grating_fields(0.0);
+        let mut est = self.build_estimate(stamp, &kappa_g, &tau_g, self.report.degraded());
         est.energy = self.debiased_energy(&est);
         self.last_estimate = Some(est.clone());
-        Ok(est)
+        est
     }
 
     /// The estimate's energy less the noise bias. Energy is quadratic in curvature and torsion,
@@ -645,5 +670,9 @@ mod tests;
 impl crate::navigator::ShapeSensor for FbgShapeSensor {
     fn update(&mut self, sample: &FbgSample) -> Option<ShapeEstimate> {
         FbgShapeSensor::update(self, sample).ok()
+    }
+
+    fn update_all(&mut self, samples: &[FbgSample]) -> Option<ShapeEstimate> {
+        FbgShapeSensor::update_all(self, samples)
     }
 }

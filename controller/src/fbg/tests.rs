@@ -191,3 +191,36 @@ fn never_measured_grating_is_bridged_from_its_neighbours() {
         assert!((est.kappa[i][0] - 0.315).abs() < 1e-6 && (est.tau[i] - 0.5).abs() < 1e-6, "{:?}", est.kappa[i]);
     }
 }
+
+#[test]
+fn update_all_equals_updating_sample_by_sample() {
+    let c = cal(314.159);
+    let p = FbgFilterParams { wavelength_noise_pm: 1.0, ..Default::default() };
+    let mut one = FbgShapeSensor::new(c.clone(), model(), p.clone()).unwrap();
+    let mut all = FbgShapeSensor::new(c.clone(), model(), p).unwrap();
+    let mut batch = Vec::new();
+    let mut last = None;
+    for k in 0..12u64 {
+        let mut smp = sample(&c, |s| (2.0 * s + 0.1 * k as f64, -1.0, 0.3), 0.0, 0.0, k * 1_000_000);
+        if k == 5 {
+            // A dropped grating: a degraded but usable sample.
+            smp.valid[7 * 4] = false;
+        }
+        if k == 11 {
+            // The newest sample has a broken layout: it is skipped, the previous one stands.
+            smp.n_cores = 3;
+        }
+        last = one.update(&smp).ok().or(last);
+        batch.push(smp);
+    }
+    let got = all.update_all(&batch).unwrap();
+    let want = last.unwrap();
+    assert_eq!(got.stamp, want.stamp);
+    assert_eq!(got.kappa, want.kappa);
+    assert_eq!(got.tau, want.tau);
+    assert_eq!(got.points_m, want.points_m);
+    assert_eq!(got.energy, want.energy);
+    assert_eq!(got.degraded, want.degraded);
+    assert_eq!(all.last_report(), one.last_report());
+    assert!(all.update_all(&batch[11..]).is_none());
+}

@@ -404,28 +404,44 @@ impl ScopeBody {
         self.initial_insertion_m + (base - self.rod.anchor_frame.translation.vector).dot(&self.entry_dir)
     }
 
+    /// The rod's strain at every joint, proximal first (what the FBG fibre senses): the cheap
+    /// part of [`ScopeBody::truth`], for sampling the fibre every physics step.
+    pub fn strain(&self) -> Vec<RodStrain> {
+        let p = &self.rod.params;
+        let l = p.link_length_m();
+        (1..=p.links)
+            .map(|j| {
+                let w = self.rod.joint_rotation(j);
+                // The rod is inextensible: its axial strain is 0. The distance between the two
+                // bodies' joint anchors (tens of micrometres) is the impulse solver's constraint
+                // error, not a strain of the rod, and must not reach the fibre model: on a spun
+                // fibre an axial strain of 1e-3 reads as 0.3 rad/m of torsion.
+                RodStrain { s_m: p.joint_s_m(j), kappa: [w.x / l, w.y / l], tau: w.z / l, axial: 0.0 }
+            })
+            .collect()
+    }
+
+    /// World pose of the tip camera (OpenCV axes), without the rest of [`ScopeBody::truth`].
+    pub fn camera_pose(&self) -> nalgebra::Isometry3<f64> {
+        self.rod.tip_pose()
+    }
+
     /// The complete ground truth at this instant.
     pub fn truth(&self) -> ScopeTruth {
         let p = &self.rod.params;
         let n = p.links;
-        let l = p.link_length_m();
         let links = self.rod.link_poses();
         let tip = self.rod.tip_pose();
         let base = self.rod.base_pose();
-        let mut strain = Vec::with_capacity(n);
-        let mut joint_points = Vec::with_capacity(n);
-        for j in 1..=n {
-            let w = self.rod.joint_rotation(j);
-            let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * p.body_length_m(j - 1));
-            let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * p.body_length_m(j));
-            // The rod is inextensible: its axial strain is 0. The distance between the two
-            // bodies' joint anchors (tens of micrometres) is the impulse solver's constraint
-            // error, not a strain of the rod, and must not reach the fibre model: on a spun
-            // fibre an axial strain of 1e-3 reads as 0.3 rad/m of torsion.
-            strain.push(RodStrain { s_m: p.joint_s_m(j), kappa: [w.x / l, w.y / l], tau: w.z / l, axial: 0.0 });
-            let m = nalgebra::center(&a, &b);
-            joint_points.push([m.x, m.y, m.z]);
-        }
+        let strain = self.strain();
+        let joint_points = (1..=n)
+            .map(|j| {
+                let a = links[j - 1] * nalgebra::Point3::new(0.0, 0.0, 0.5 * p.body_length_m(j - 1));
+                let b = links[j] * nalgebra::Point3::new(0.0, 0.0, -0.5 * p.body_length_m(j));
+                let m = nalgebra::center(&a, &b);
+                [m.x, m.y, m.z]
+            })
+            .collect();
         let (eb, et) = self.rod.energies(false);
         let contacts = self.contacts();
         let max_pen = self.max_wall_penetration_m();

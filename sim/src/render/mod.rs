@@ -47,6 +47,7 @@
 //! software rasteriser (GL's llvmpipe before Vulkan's lavapipe, measured slightly faster). The choice is logged with `tracing`.
 
 pub mod camera;
+pub mod cull;
 pub mod lens;
 pub mod lighting;
 pub mod testmesh;
@@ -303,6 +304,8 @@ pub struct Renderer {
     vertex_buf: wgpu::Buffer,
     index_buf: wgpu::Buffer,
     index_count: u32,
+    chunks: Vec<cull::Chunk>,
+    theta_clip: f64,
     color_tex: wgpu::Texture,
     depth_tex: wgpu::Texture,
     color_view: wgpu::TextureView,
@@ -542,6 +545,8 @@ impl Renderer {
             vertex_buf,
             index_buf,
             index_count: indices.len() as u32,
+            chunks: cull::chunks(&phantom.mesh.vertices, &phantom.mesh.triangles, cull::CHUNK_TRIANGLES),
+            theta_clip,
             color_tex,
             depth_tex,
             readback,
@@ -615,7 +620,10 @@ impl Renderer {
             pass.set_bind_group(0, &self.bind_group, &[]);
             pass.set_vertex_buffer(0, self.vertex_buf.slice(..));
             pass.set_index_buffer(self.index_buf.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..self.index_count, 0, 0..1);
+            // Only the chunks that can reach the image (exact: see `cull`).
+            for r in cull::visible_ranges(&self.chunks, world_from_camera, self.theta_clip, FAR_M) {
+                pass.draw_indexed(3 * r.start..3 * r.end, 0, 0..1);
+            }
         }
         let (w, h) = (self.intrinsics.width, self.intrinsics.height);
         let size = wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 };
