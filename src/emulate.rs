@@ -303,7 +303,7 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
         name: format!("{}-emulated", s.name),
         clock: ClockConfig { rate_hz: s.camera.fps, time_scale: a.time_scale, ..Default::default() },
         goal: RobotGoal::default(),
-        safety: RobotSafety { max_elastic_energy_j: s.safety.max_elastic_energy_j, stop_insertion_energy_j: 0.8 * s.safety.max_elastic_energy_j, lost_lumen_timeout_s: s.safety.lost_lumen_timeout_s, lost_lumen_stop_insertion_s: s.safety.lost_lumen_timeout_s.min(2.0), max_insertion_speed_m_s: s.motors.velocity_max[2], ..Default::default() },
+        safety: RobotSafety { max_elastic_energy_j: s.safety.max_elastic_energy_j, stop_insertion_energy_j: 0.8 * s.safety.max_elastic_energy_j, lost_lumen_timeout_s: s.safety.lost_lumen_timeout_s, lost_lumen_stop_insertion_s: s.safety.lost_lumen_timeout_s.min(2.0), max_insertion_speed_m_s: s.safety.max_insertion_speed_m_s, max_deflection_rad: s.safety.max_deflection_rad, supervisor: s.safety.supervisor.clone(), ..Default::default() },
         motors: MotorsConfig {
             port: a.dynamixel_port.clone(),
             baud: 57600,

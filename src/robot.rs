@@ -8,10 +8,11 @@
 //!   consecutive ones stop the insertion until a step is on time again;
 //!   `halt_after_overruns` consecutive ones halt the session. A step more than one period
 //!   late re-anchors the clock (no burst of catch-up steps; the slip is reported).
-//! * The safety supervisor (on top of the runner's clamp to the motor limits): a maximum
-//!   insertion speed on every command; FBG elastic energy and lost-lumen limits that first
-//!   stop insertion and then halt; halts on a motor fault, a position beyond its limit, and
-//!   an FBG stream that went silent.
+//! * Safety: the controller's own supervisor (`endotwin_controller::supervisor`, configured by
+//!   `[safety]` and `[safety.supervisor]` of robot.toml exactly as in a scenario) screens every
+//!   input and command; on top of it this session's checks: FBG elastic energy and lost-lumen
+//!   limits that first stop insertion and then halt; halts on a motor fault, a position beyond
+//!   its limit, and an FBG stream that went silent.
 //! * A clean stop on SIGINT / SIGTERM: the loop ends, the runner halts the motors, and the
 //!   trace and metrics are written.
 //! * `trace.csv` and `metrics.json` without truth columns (the robot has no ground truth).
@@ -41,7 +42,7 @@ use serde::Serialize;
 
 use crate::metrics::Stat;
 use crate::robot_config::{parse_http_url, CameraKind, FbgMode, RobotConfig, RobotDepthSource};
-use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError, StepRecord};
+use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
 
 /// A device error of the robot plant: the driver's kind, device name and message.
 #[derive(Debug, thiserror::Error)]
@@ -742,7 +743,8 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     let mut record_error: Option<String> = None;
     let wall = Instant::now();
     plant.start_clock();
-    let result = run_loop(&mut plant, &mut nav, &lc, |p, r| {
+    let mut supervisor = endotwin_controller::supervisor::Supervisor::new(cfg.safety.supervisor.clone(), cfg.safety.supervisor_limits(&cfg.motors.limits));
+    let result = run_loop_supervised(&mut plant, &mut nav, &lc, &mut supervisor, |p, r| {
         trace.push_str(&trace_row(r, p));
         trace.push('\n');
         if let Some(rec) = recorder.as_mut() {

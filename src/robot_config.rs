@@ -136,6 +136,23 @@ pub struct RobotSafety {
     /// Consecutive steps in which a servo did not answer before the session halts (a
     /// hardware fault halts at once).
     pub max_missed_motor_reads: u32,
+    /// Deflection range the controller's supervisor keeps: |q1|, |q2| at most this, in rad.
+    pub max_deflection_rad: f64,
+    /// The controller's safety supervisor (input screening, degraded / hold / retract / halt
+    /// modes): the same `[safety.supervisor]` fields as a scenario's, with the same defaults.
+    pub supervisor: endotwin_controller::SupervisorParams,
+}
+
+impl RobotSafety {
+    /// The limits the controller's supervisor enforces on this robot.
+    pub fn supervisor_limits(&self, motors: &MotorLimits) -> endotwin_controller::supervisor::SafetyLimits {
+        endotwin_controller::supervisor::SafetyLimits {
+            max_insertion_speed_m_s: self.max_insertion_speed_m_s,
+            max_deflection_rad: self.max_deflection_rad,
+            max_elastic_energy_j: self.max_elastic_energy_j,
+            motors: motors.clone(),
+        }
+    }
 }
 
 impl Default for RobotSafety {
@@ -149,6 +166,8 @@ impl Default for RobotSafety {
             fbg_timeout_s: 1.0,
             position_margin: 0.05,
             max_missed_motor_reads: 3,
+            max_deflection_rad: 2.0,
+            supervisor: endotwin_controller::SupervisorParams::default(),
         }
     }
 }
@@ -374,6 +393,13 @@ impl RobotConfig {
         if self.safety.lost_lumen_stop_insertion_s > self.safety.lost_lumen_timeout_s {
             return f("safety.lost_lumen_stop_insertion_s", "must not exceed safety.lost_lumen_timeout_s".into());
         }
+        if !pos(self.safety.max_deflection_rad) {
+            return f("safety.max_deflection_rad", format!("must be positive and finite, got {}", self.safety.max_deflection_rad));
+        }
+        self.safety.supervisor.validate().map_err(|m| match m.split_once(": ") {
+            Some((field, why)) => (field.to_string(), why.to_string()),
+            None => ("safety.supervisor".to_string(), m),
+        })?;
         if !(self.safety.position_margin.is_finite() && self.safety.position_margin >= 0.0) {
             return f("safety.position_margin", "must be non-negative".into());
         }
@@ -469,6 +495,23 @@ mod tests {
         let bad = EXAMPLE.replace("source = \"shading\"", "source = \"oracle\"");
         let e = RobotConfig::from_toml(&bad, Path::new("r.toml")).unwrap_err().to_string();
         assert!(e.contains("depth.source") && e.contains("oracle"), "{e}");
+    }
+
+    #[test]
+    fn supervisor_section_is_read_and_checked() {
+        let c = RobotConfig::from_toml(EXAMPLE, Path::new("r.toml")).unwrap();
+        assert_eq!(c.safety.supervisor.vision_hold_s, 0.5);
+        let limits = c.safety.supervisor_limits(&c.motors.limits);
+        assert_eq!((limits.max_insertion_speed_m_s, limits.max_deflection_rad), (0.02, 2.0));
+        let tuned = EXAMPLE.replace("vision_hold_s = 0.5", "vision_hold_s = 0.25");
+        assert_eq!(RobotConfig::from_toml(&tuned, Path::new("r.toml")).unwrap().safety.supervisor.vision_hold_s, 0.25);
+        let bad = EXAMPLE.replace("degraded_insertion_scale = 0.5", "degraded_insertion_scale = 3.0");
+        let e = RobotConfig::from_toml(&bad, Path::new("r.toml")).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("safety.supervisor.degraded_insertion_scale"), "{e}");
+        assert!(e.line.is_some(), "{e}");
+        let bad = EXAMPLE.replace("stall_detect_s = 0.5", "stall_detect_s = 0.5\nbogus_s = 1.0");
+        let e = RobotConfig::from_toml(&bad, Path::new("r.toml")).unwrap_err().to_string();
+        assert!(e.contains("bogus_s"), "{e}");
     }
 
     #[test]
