@@ -7,7 +7,7 @@
 //!   flushes the trace and writes a `metrics.json` marked `"complete": false` with the
 //!   ending and the number of rows. Other outputs (the rerun recording) join through
 //!   [`RunGuard::on_end`]: each hook is called once, on every ending.
-//! * Ctrl-C: [`install_interrupt_handler`] (the `ctrlc` crate) sets a flag that
+//! * Ctrl-C: [`install_interrupt_handler`] (`signal-hook`, SIGINT and SIGTERM) sets a flag that
 //!   [`interrupted`] reads; the runners stop the loop at the next step, halt the motors and
 //!   write everything as for any other ending. A second Ctrl-C exits at once with status 130
 //!   (the trace is already on disk row by row).
@@ -30,15 +30,23 @@ pub fn install_interrupt_handler() -> Result<()> {
     if INSTALLED.swap(true, Ordering::SeqCst) {
         return Ok(());
     }
-    ctrlc::set_handler(|| {
-        INTERRUPTED.store(true, Ordering::SeqCst);
-        if INTERRUPTS.fetch_add(1, Ordering::SeqCst) >= 1 {
-            eprintln!("endotwin: second interrupt, exiting now (the trace so far is on disk)");
-            std::process::exit(130);
-        }
-        eprintln!("endotwin: interrupt: stopping the run at the next step (Ctrl-C again to exit now)");
-    })
-    .context("installing the Ctrl-C handler")
+    // The signals are handled on a thread of their own (signal-hook's iterator), where
+    // printing and exiting are safe, unlike in the signal handler itself.
+    let mut signals = signal_hook::iterator::Signals::new([signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM]).context("installing the Ctrl-C handler")?;
+    std::thread::Builder::new()
+        .name("endotwin-signals".into())
+        .spawn(move || {
+            for _ in signals.forever() {
+                INTERRUPTED.store(true, Ordering::SeqCst);
+                if INTERRUPTS.fetch_add(1, Ordering::SeqCst) >= 1 {
+                    eprintln!("endotwin: second interrupt, exiting now (the trace so far is on disk)");
+                    std::process::exit(130);
+                }
+                eprintln!("endotwin: interrupt: stopping the run at the next step (Ctrl-C again to exit now)");
+            }
+        })
+        .context("starting the signal thread")?;
+    Ok(())
 }
 
 /// Whether an interrupt (Ctrl-C) asked the current run to stop.
