@@ -460,30 +460,40 @@ pub fn builtin_config(name: BuiltinPhantom) -> (GeneratorConfig, &'static str, M
         ),
         BuiltinPhantom::Task3 => (
             GeneratorConfig {
+                // The control points keep every bend of the centreline at a radius of at least
+                // 2.4 lumen radii (62 mm; see the test `bends_are_no_tighter_than_two_lumen_radii`).
+                // An earlier layout put two 90-degree turns (sigmoid into descending colon, and
+                // the hepatic flexure) on single, unevenly spaced control points, which the
+                // uniform Catmull-Rom spline turned into kinks of 32..35 mm radius: a round
+                // 50 mm lumen bent that tightly has its inner wall compressed to a third of the
+                // centreline's length, which the phantom's soft tube (or a colon) cannot hold
+                // open; in the rigid twin the shaft had to be forced round them and pressed on
+                // the folds either side of the kink with over 5 N.
                 centreline: vec![
                     // rectum
                     [0.0, 0.0, 0.0],
                     [0.0, 0.0, 0.22],
                     // sigmoid
                     [0.04, 0.02, 0.34],
-                    [0.0, 0.04, 0.44],
-                    [-0.08, 0.03, 0.46],
+                    [0.03, 0.035, 0.42],
+                    [-0.03, 0.04, 0.48],
+                    [-0.10, 0.025, 0.51],
                     // descending colon
-                    [-0.15, 0.0, 0.53],
+                    [-0.155, 0.0, 0.57],
                     [-0.17, 0.0, 0.66],
                     // splenic flexure
-                    [-0.14, 0.01, 0.78],
-                    [-0.06, 0.02, 0.81],
+                    [-0.15, 0.01, 0.76],
+                    [-0.08, 0.02, 0.81],
                     // transverse colon
-                    [0.04, -0.01, 0.78],
-                    [0.12, 0.0, 0.80],
+                    [0.02, 0.0, 0.80],
+                    [0.10, -0.005, 0.80],
                     // hepatic flexure
-                    [0.18, 0.01, 0.74],
+                    [0.165, 0.005, 0.76],
                     // ascending colon
-                    [0.19, 0.0, 0.62],
-                    [0.18, 0.0, 0.50],
+                    [0.19, 0.0, 0.66],
+                    [0.185, 0.0, 0.54],
                     // caecum
-                    [0.17, 0.0, 0.42],
+                    [0.175, 0.0, 0.42],
                 ],
                 folds: Some(FoldConfig { spacing_m: 0.05, height_m: 0.003, width_m: 0.02 }),
                 ..base
@@ -608,6 +618,34 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Smallest radius of curvature of the centreline, in metres: the turning angle between
+    /// chords `w` points before and after each point, over their mean length.
+    fn min_bend_radius_m(cl: &Centreline, w: usize) -> (f64, f64) {
+        let mut best = (f64::INFINITY, 0.0);
+        for i in w..cl.points.len().saturating_sub(w) {
+            let a = sub(cl.points[i], cl.points[i - w]);
+            let b = sub(cl.points[i + w], cl.points[i]);
+            let ang = (dot(a, b) / (norm(a) * norm(b))).clamp(-1.0, 1.0).acos();
+            let r = 0.5 * (norm(a) + norm(b)) / ang.max(1e-12);
+            if r < best.0 {
+                best = (r, cl.s_m[i]);
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn bends_are_no_tighter_than_two_lumen_radii() {
+        // A round lumen of radius r bent to centreline radius R has its inner wall at R - r: at
+        // R = 2 r that wall is compressed to half the centreline's length. Tighter bends (the
+        // old Task 3 had 32..35 mm kinks in a 25 mm lumen) are spline artefacts, not flexures.
+        for name in [BuiltinPhantom::Task1, BuiltinPhantom::Task2, BuiltinPhantom::Task3] {
+            let p = Phantom::builtin(name);
+            let (r, s) = min_bend_radius_m(&p.centreline, 3);
+            assert!(r >= 2.0 * 0.025, "{name:?}: bend radius {:.1} mm at s = {s:.3} m", r * 1e3);
         }
     }
 
