@@ -74,10 +74,13 @@ def main(argv: list[str] | None = None) -> int:
         "training": {
             "data_sha256": ck.get("data_sha256"),
             "steps": ck.get("step"),
+            "init": ck.get("init"),
+            "init_steps": ck.get("init_steps", 0),
             "argv": ck.get("argv"),
             "command": a.command,
             "log_tail": log_tail,
-            "loss": "scale-and-shift-invariant trimmed absolute error (Ranftl et al. 2020) + 0.5 x multi-scale gradient matching",
+            "loss": ck.get("loss", "scale-and-shift-invariant trimmed absolute error (Ranftl et al. 2020) + 0.5 x multi-scale gradient matching"),
+            "stages": ck.get("stages"),
         },
         "evaluation": evaluation,
     }

@@ -1,18 +1,33 @@
 #!/usr/bin/env bash
-# Regenerates the VDEN training and held-out data from the three phantom families, retrains
-# the small network and exports assets/vden-small.onnx + assets/vden-small.json.
+# Regenerates the VDEN training and held-out data from the three phantom families, trains the
+# small network in two stages and exports assets/vden-small.onnx + assets/vden-small.json.
 #
 #   tools/vden/regenerate.sh            # from the repository root
 #
+# Stage 1 (the base): 3000 Adam steps, batch 8, from a fresh network, with the scale-and-shift-
+# invariant trimmed loss + gradient matching only. VDEN_BASE picks where it comes from:
+#   git   (default) recover it from the ONNX model shipped at commit VDEN_BASE_REV (73bbfb2, sha256
+#         354de7ff...; it was trained by exactly this stage) with recover.py, which checks the
+#         recovered PyTorch network against ONNX Runtime (max |diff| <= 1e-4). This is how the
+#         shipped model was made.
+#   train retrain it (about 15-40 min on one thread); the same seed and data, but not bit-identical
+#         to the recovered one across PyTorch versions.
+# Stage 2 (the fine-tune): VDEN_STEPS (default 8000) steps from the base, adding the far-field
+# term (losses.far_field_loss, weight 1) aimed at the deep-region IoU, learning rate 2.5e-4 with a
+# 200-step warm-up and cosine decay; the held-out sets are evaluated (logged only) every 2000 steps.
+#
 # Environment: PYTHON (default: python3 with requirements.txt installed), ENDOTWIN (default:
-# scripts/endotwin), VDEN_FRAMES (frames per training set, default 1000), VDEN_STEPS (default
-# 3000), VDEN_DATA (default tools/vden/data, ignored by git).
+# scripts/endotwin), VDEN_FRAMES (frames per training set, default 1000), VDEN_STEPS (stage-2
+# steps, default 8000), VDEN_BASE (git or train), VDEN_BASE_REV (default 73bbfb2), VDEN_DATA
+# (default tools/vden/data, ignored by git).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 PY=${PYTHON:-python3}
 EN=${ENDOTWIN:-scripts/endotwin}
 N=${VDEN_FRAMES:-1000}
-STEPS=${VDEN_STEPS:-3000}
+STEPS=${VDEN_STEPS:-8000}
+BASE=${VDEN_BASE:-git}
+REV=${VDEN_BASE_REV:-73bbfb2}
 D=${VDEN_DATA:-tools/vden/data}
 mkdir -p "$D"
 train=()
@@ -35,12 +50,24 @@ out="$D/eval-heldout-s902"
 [ -f "$out/summary.json" ] || "$EN" render tools/vden/heldout_phantom.toml --frames 200 --seed 902 --randomize --out "$out" >/dev/null
 evals+=("heldout_phantom=$out")
 mkdir -p tools/vden/runs
-nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
-  --out tools/vden/runs/vden-small.pt --log tools/vden/runs/train.log
-"$PY" tools/vden/evaluate.py --checkpoint tools/vden/runs/vden-small.pt --eval "${evals[@]}"
+R=tools/vden/runs
+case "$BASE" in
+  git)
+    git show "$REV:assets/vden-small.onnx" >"$R/base.onnx"
+    git show "$REV:assets/vden-small.json" >"$R/base.json"
+    "$PY" tools/vden/recover.py --onnx "$R/base.onnx" --out "$R/base.pt" --image "$D/eval-task3-s901/rgb/00050.png" ;;
+  train)
+    nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --preset small --steps 3000 --batch 8 --seed 0 \
+      --out "$R/base.pt" --log "$R/base.log" ;;
+  *) echo "VDEN_BASE must be git or train, not '$BASE'" >&2; exit 2 ;;
+esac
+# train.py evaluates the held-out sets at the end and writes runs/vden-small.eval.json.
+nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --eval "${evals[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
+  --lr 2.5e-4 --warmup 200 --init "$R/base.pt" --far-weight 1.0 --eval-every 2000 \
+  --out "$R/vden-small.pt" --log "$R/train.log"
 cp tools/vden/runs/train.log assets/vden-small.train.log
 cp tools/vden/runs/vden-small.eval.json assets/vden-small.eval.json
 "$PY" tools/vden/export.py --checkpoint tools/vden/runs/vden-small.pt --out assets/vden-small.onnx \
-  --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS)"
+  --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS VDEN_BASE=$BASE VDEN_BASE_REV=$REV)"
 # The Rust inference test's fixture (controller/tests/vden_onnx.rs).
 "$PY" tools/vden/make_fixture.py --model assets/vden-small.onnx --image "$D/eval-task3-s901/rgb/00050.png" --out controller/tests/fixtures/vden

@@ -3,7 +3,9 @@
     python -m unittest tools/vden/test_smoke.py
 
 Skips where PyTorch is not installed. Checks that training runs and lowers the loss, that the
-evaluation and the ONNX export work, and that ONNX Runtime (if installed) matches PyTorch.
+evaluation and the ONNX export work, that ONNX Runtime (if installed) matches PyTorch, that
+recover.py rebuilds the network from the ONNX model and fine-tuning from it runs, and that the
+far-field loss term is zero for a perfect prediction.
 """
 
 from __future__ import annotations
@@ -84,6 +86,43 @@ class SmokeTest(unittest.TestCase):
             with torch.no_grad():
                 yt = net(torch.from_numpy(x)).numpy()
             self.assertLess(float(np.abs(y - yt).max()), 1e-4)
+            # recover.py rebuilds the PyTorch network from the ONNX initializers, and fine-tuning
+            # from it with the far-field term runs and keeps the history of both stages.
+            import recover
+
+            rec = t / "recovered.pt"
+            self.assertEqual(recover.main(["--onnx", str(onnx_path), "--preset", "tiny", "--out", str(rec)]), 0)
+            net2, _ = recover.recover(onnx_path, "tiny")
+            with torch.no_grad():
+                self.assertLess(float((net2(torch.from_numpy(x)) - torch.from_numpy(yt)).abs().max()), 1e-4)
+            ck2, log2 = t / "ft.pt", t / "ft.log"
+            rc = train.main(["--data", str(t / "train"), "--eval", f"syn={t / 'eval'}", "--preset", "tiny", "--steps", "10", "--batch", "4", "--init", str(rec), "--far-weight", "1.0", "--eval-every", "5", "--out", str(ck2), "--log", str(log2)])
+            self.assertEqual(rc, 0)
+            ft = torch.load(ck2, weights_only=False)
+            self.assertEqual(len(ft["stages"]), 2)
+            self.assertEqual(ft["init_steps"], 40)
+            self.assertIn("far-field", ft["loss"])
+            evals = [json.loads(line) for line in log2.read_text().splitlines() if '"event": "eval"' in line]
+            self.assertEqual([e["step"] for e in evals], [5, 10])
+
+    def test_far_field_loss(self) -> None:
+        import losses
+
+        rng = np.random.default_rng(0)
+        d = torch.from_numpy(rng.uniform(0.02, 0.1, (2, 16, 16)).astype(np.float32))
+        mask = torch.ones_like(d, dtype=torch.bool)
+        mask[:, 0, :] = False
+        # Any positive affine map of the truth is a perfect prediction: the L1 part is zero and the
+        # cross-entropy is lower than for the truth's negative (the deep mask inverted).
+        good = losses.far_field_loss(3.0 * d + 1.0, d, mask, bce_weight=0.0)
+        self.assertLess(float(good), 1e-4)
+        right = losses.far_field_loss(3.0 * d + 1.0, d, mask)
+        wrong = losses.far_field_loss(-d, d, mask)
+        self.assertLess(float(right), float(wrong))
+        pred = (-d).clone().requires_grad_(True)
+        losses.far_field_loss(pred, d, mask).backward()
+        self.assertTrue(torch.isfinite(pred.grad).all())
+        self.assertEqual(float(pred.grad[:, 0, :].abs().sum()), 0.0, "masked pixels get no gradient")
 
 
 if __name__ == "__main__":
