@@ -15,10 +15,12 @@
 # Stage 2 (the fine-tune): VDEN_STEPS (default 8000) steps from the base, adding the far-field
 # term (losses.far_field_loss, weight 1) aimed at the deep-region IoU, learning rate 2.5e-4 with a
 # 200-step warm-up and cosine decay; the held-out sets are evaluated (logged only) every 2000 steps.
+# Stage 3: VDEN_STEPS3 (default 2400) more steps from stage 2, the same loss, learning rate 1e-4
+# (100-step warm-up, cosine), batch-order seed 1. The card's training.stages lists all three.
 #
 # Environment: PYTHON (default: python3 with requirements.txt installed), ENDOTWIN (default:
 # scripts/endotwin), VDEN_FRAMES (frames per training set, default 1000), VDEN_STEPS (stage-2
-# steps, default 8000), VDEN_BASE (git or train), VDEN_BASE_REV (default 73bbfb2), VDEN_DATA
+# steps, default 8000), VDEN_STEPS3 (stage-3 steps, default 2400), VDEN_BASE (git or train), VDEN_BASE_REV (default 73bbfb2), VDEN_DATA
 # (default tools/vden/data, ignored by git).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -26,6 +28,7 @@ PY=${PYTHON:-python3}
 EN=${ENDOTWIN:-scripts/endotwin}
 N=${VDEN_FRAMES:-1000}
 STEPS=${VDEN_STEPS:-8000}
+STEPS3=${VDEN_STEPS3:-2400}
 BASE=${VDEN_BASE:-git}
 REV=${VDEN_BASE_REV:-73bbfb2}
 D=${VDEN_DATA:-tools/vden/data}
@@ -61,13 +64,17 @@ case "$BASE" in
       --out "$R/base.pt" --log "$R/base.log" ;;
   *) echo "VDEN_BASE must be git or train, not '$BASE'" >&2; exit 2 ;;
 esac
-# train.py evaluates the held-out sets at the end and writes runs/vden-small.eval.json.
+# Stage 2. train.py evaluates the held-out sets at the end and writes runs/<out>.eval.json.
 nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --eval "${evals[@]}" --preset small --steps "$STEPS" --batch 8 --seed 0 \
   --lr 2.5e-4 --warmup 200 --init "$R/base.pt" --far-weight 1.0 --eval-every 2000 \
+  --out "$R/stage2.pt" --log "$R/stage2.log"
+# Stage 3: a second, shorter cosine cycle at a lower rate and another batch order.
+nice -n 10 "$PY" tools/vden/train.py --data "${train[@]}" --eval "${evals[@]}" --preset small --steps "$STEPS3" --batch 8 --seed 1 \
+  --lr 1e-4 --warmup 100 --init "$R/stage2.pt" --far-weight 1.0 \
   --out "$R/vden-small.pt" --log "$R/train.log"
-cp tools/vden/runs/train.log assets/vden-small.train.log
+cat "$R/stage2.log" "$R/train.log" >assets/vden-small.train.log
 cp tools/vden/runs/vden-small.eval.json assets/vden-small.eval.json
 "$PY" tools/vden/export.py --checkpoint tools/vden/runs/vden-small.pt --out assets/vden-small.onnx \
-  --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS VDEN_BASE=$BASE VDEN_BASE_REV=$REV)"
+  --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS VDEN_STEPS3=$STEPS3 VDEN_BASE=$BASE VDEN_BASE_REV=$REV)"
 # The Rust inference test's fixture (controller/tests/vden_onnx.rs).
 "$PY" tools/vden/make_fixture.py --model assets/vden-small.onnx --image "$D/eval-task3-s901/rgb/00050.png" --out controller/tests/fixtures/vden
