@@ -40,6 +40,38 @@ impl Stat {
     }
 }
 
+/// The statistics of the controller's own telemetry that the twin's and the robot's runners
+/// both keep, pushed once per control step of `dt_s` seconds.
+pub struct TelemetryStats<'a> {
+    /// ||e|| in pixels.
+    pub e_px: &'a mut Stat,
+    /// ||e|| in normalised image units.
+    pub e_norm: &'a mut Stat,
+    /// Elastic energy measured by the FBG shape sensor, J.
+    pub fbg_energy_j: &'a mut Stat,
+    /// Shape-flow prediction error.
+    pub shape_flow_error: &'a mut Stat,
+}
+
+impl TelemetryStats<'_> {
+    /// Pushes what `t` carries; returns whether the step fell back to a simpler law.
+    pub fn push(&mut self, t: &endotwin_controller::Telemetry, dt_s: f64) -> bool {
+        if let Some(e) = t.e_px {
+            self.e_px.push(e[0].hypot(e[1]), dt_s);
+        }
+        if let Some(e) = t.e_norm {
+            self.e_norm.push(e[0].hypot(e[1]), dt_s);
+        }
+        if let Some(e) = t.energy_fbg_j {
+            self.fbg_energy_j.push(e, dt_s);
+        }
+        if let Some(f) = t.shape_flow_error {
+            self.shape_flow_error.push(f, dt_s);
+        }
+        t.fallback.is_some()
+    }
+}
+
 /// Everything `endotwin run` reports.
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct Metrics {

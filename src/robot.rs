@@ -40,7 +40,7 @@ use endotwin_hal::{
 };
 use serde::Serialize;
 
-use crate::metrics::Stat;
+use crate::metrics::{Stat, TelemetryStats};
 use crate::robot_config::{parse_http_url, CameraKind, FbgMode, RobotConfig, RobotDepthSource};
 use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
 
@@ -754,19 +754,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         }
         let t = &r.step.telemetry;
         let st = &r.frame.motors;
-        if let Some(e) = t.e_px {
-            m.e_px.push(e[0].hypot(e[1]), dt_s);
-        }
-        if let Some(e) = t.e_norm {
-            m.e_norm.push(e[0].hypot(e[1]), dt_s);
-        }
-        if let Some(e) = t.energy_fbg_j {
-            m.fbg_energy_j.push(e, dt_s);
-        }
-        if let Some(f) = t.shape_flow_error {
-            m.shape_flow_error.push(f, dt_s);
-        }
-        if t.fallback.is_some() {
+        if (TelemetryStats { e_px: &mut m.e_px, e_norm: &mut m.e_norm, fbg_energy_j: &mut m.fbg_energy_j, shape_flow_error: &mut m.shape_flow_error }).push(t, dt_s) {
             fallbacks += 1;
         }
         if p.inhibit.any() {

@@ -18,7 +18,7 @@ use endotwin_controller::{roi, DepthError, DepthEstimator, DepthMap, Method, Nav
 use endotwin_hal::{CameraFrame, Stamp};
 use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
 
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, TelemetryStats};
 use crate::faults::FaultyPlant;
 use crate::guard::RunGuard;
 use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
@@ -288,25 +288,14 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
             metrics.l_et_mm += (tip - p).norm() * 1e3;
         }
         prev_tip = Some(tip);
-        if let Some(e) = t.e_px {
-            metrics.e_px.push(e[0].hypot(e[1]), dt_s);
+        if (TelemetryStats { e_px: &mut metrics.e_px, e_norm: &mut metrics.e_norm, fbg_energy_j: &mut metrics.fbg_energy_j, shape_flow_error: &mut metrics.shape_flow_error }).push(t, dt_s) {
+            fallbacks += 1;
         }
         if let Some(e) = t.e_norm {
-            let n = e[0].hypot(e[1]);
-            metrics.e_norm.push(n, dt_s);
-            metrics.e_mm.push(n * 1.2, dt_s);
+            metrics.e_mm.push(e[0].hypot(e[1]) * 1.2, dt_s);
         }
         metrics.bending_energy_j.push(truth.bending_energy_j, dt_s);
         metrics.torsion_energy_j.push(truth.torsion_energy_j, dt_s);
-        if let Some(e) = t.energy_fbg_j {
-            metrics.fbg_energy_j.push(e, dt_s);
-        }
-        if let Some(f) = t.shape_flow_error {
-            metrics.shape_flow_error.push(f, dt_s);
-        }
-        if t.fallback.is_some() {
-            fallbacks += 1;
-        }
         if let (Some(d), Some(ct)) = (&r.step.depth, twin.camera_truth()) {
             if let Some(iou) = deep_region_iou(d, &ct.depth_m, deep_fraction) {
                 metrics.deep_region_iou.push(iou, dt_s);
