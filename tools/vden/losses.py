@@ -7,26 +7,16 @@ import numpy as np
 import torch
 
 
-def normalise_target(target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Per image, (d - median) / mean |d - median| over the mask (MiDaS's scale-free target)."""
-    out = torch.zeros_like(target)
-    for i in range(target.shape[0]):
-        v = target[i][mask[i]]
+def normalise(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per image, (x - median) / mean |x - median| over the mask (MiDaS's scale-free alignment).
+    The same for the target and the prediction: the scale is positive by construction, so the
+    network learns depth (larger = farther), never its negative."""
+    out = torch.zeros_like(x)
+    for i in range(x.shape[0]):
+        v = x[i][mask[i]]
         med = v.median()
         mad = (v - med).abs().mean().clamp(min=1e-6)
-        out[i] = (target[i] - med) / mad
-    return out
-
-
-def normalise_pred(pred: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Per image, (p - median) / mean |p - median| over the mask: the scale is positive by
-    construction, so the network learns depth (larger = farther), never its negative."""
-    out = torch.zeros_like(pred)
-    for i in range(pred.shape[0]):
-        v = pred[i][mask[i]]
-        med = v.median()
-        mad = (v - med).abs().mean().clamp(min=1e-6)
-        out[i] = (pred[i] - med) / mad
+        out[i] = (x[i] - med) / mad
     return out
 
 
@@ -34,8 +24,8 @@ def ssi_trimmed_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
     """MiDaS's L_ssitrim: prediction and target each aligned for scale and shift by their median
     and mean absolute deviation, then the mean absolute residual with the largest `trim`
     fraction per image discarded. pred, target [B, H, W]; mask bool [B, H, W]."""
-    tn = normalise_target(target, mask)
-    pn = normalise_pred(pred, mask)
+    tn = normalise(target, mask)
+    pn = normalise(pred, mask)
     losses = []
     for i in range(pred.shape[0]):
         r = (pn[i] - tn[i]).abs()[mask[i]]
@@ -46,7 +36,7 @@ def ssi_trimmed_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
 
 def gradient_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, scales: int = 3) -> torch.Tensor:
     """MiDaS's multi-scale gradient-matching term on the aligned residual."""
-    r = normalise_pred(pred, mask) - normalise_target(target, mask)
+    r = normalise(pred, mask) - normalise(target, mask)
     m = mask.float()
     total = pred.new_zeros(())
     for k in range(scales):
@@ -78,8 +68,8 @@ def far_field_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
       class is weighted to half the image's term (the deep class is only 5 % of the pixels).
 
     pred, target [B, H, W]; mask bool [B, H, W]. Returns far L1 + bce_weight x BCE."""
-    tn = normalise_target(target, mask)
-    pn = normalise_pred(pred, mask)
+    tn = normalise(target, mask)
+    pn = normalise(pred, mask)
     total = pred.new_zeros(())
     for i in range(pred.shape[0]):
         p, t = pn[i][mask[i]], tn[i][mask[i]]
