@@ -33,6 +33,19 @@
 //! shared build machine (fastest frames 9.5 ms), 4 times fewer triangles at about 170 FPS.
 //! Run `cargo bench -p endotwin-sim --bench render --profile dev` or [`bench_render`].
 //!
+//! # Back-face culling
+//!
+//! Triangles seen from their outer side are not drawn. A [`Phantom`]'s triangles face into
+//! the lumen (its invariant), so from a lens inside the lumen the first surface a ray meets
+//! faces the lens; the outer sides of the walls beyond a bend (a layer behind every visible
+//! wall) cost rasterisation and depth tests only. Measured on 150 randomised frames of each
+//! task phantom and the unseen generated one (`endotwin render --randomize --seed 5`): the
+//! images and depths are byte-identical except at 4 to 33 single pixels a set, silhouette
+//! pixels where a triangle seen edge-on had won the depth test (depth changes of 0.1 mm, and
+//! once 154 -> 410 mm where the farther wall behind the silhouette is now the one seen);
+//! 128 x 128 frames take 4.7 instead of 5.9 ms on one llvmpipe thread (Task 1 and 3, quiet).
+//! A lens outside the lumen would see through the near wall to the inside of the far one.
+//!
 //! # Outputs
 //!
 //! [`RenderedFrame::depth_m`] is the **ray distance** (Euclidean distance from the camera
@@ -491,8 +504,11 @@ impl Renderer {
             },
             primitive: wgpu::PrimitiveState {
                 topology: wgpu::PrimitiveTopology::TriangleList,
-                // Both faces: imported meshes may be wound either way.
-                cull_mode: None,
+                // Back faces are culled: every phantom's triangles face into the lumen (the
+                // builtin sweeps by construction, mesh files by `mesh_io::orient_inward`), and
+                // from a lens inside a closed lumen a ray meets a front face first. See
+                // "Back-face culling" in the module doc for what it changes and saves.
+                cull_mode: Some(wgpu::Face::Back),
                 ..Default::default()
             },
             depth_stencil: Some(wgpu::DepthStencilState {
