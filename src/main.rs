@@ -231,7 +231,7 @@ enum Command {
         /// Frames per task.
         #[arg(long, default_value_t = 200)]
         frames: usize,
-        /// The ONNX model (default: the scenarios' depth.model, assets/vden-small.onnx).
+        /// The ONNX model (default: the scenarios' depth.model, assets/vden-small-int8.onnx; the float model is assets/vden-small.onnx).
         #[arg(long)]
         model: Option<PathBuf>,
         /// ONNX Runtime intra-op threads.

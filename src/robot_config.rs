@@ -322,7 +322,7 @@ pub struct RobotDepth {
 
 impl Default for RobotDepth {
     fn default() -> Self {
-        Self { source: RobotDepthSource::Shading, model: PathBuf::from("assets/vden-small.onnx"), threads: 1, shading: ShadingParams::default() }
+        Self { source: RobotDepthSource::Shading, model: PathBuf::from("assets/vden-small-int8.onnx"), threads: 1, shading: ShadingParams::default() }
     }
 }
 

@@ -43,7 +43,7 @@ pub struct DepthConfig {
 
 impl Default for DepthConfig {
     fn default() -> Self {
-        Self { source: DepthSource::Oracle, model: PathBuf::from("assets/vden-small.onnx"), threads: 1 }
+        Self { source: DepthSource::Oracle, model: PathBuf::from("assets/vden-small-int8.onnx"), threads: 1 }
     }
 }
 
@@ -564,7 +564,7 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "shape_sensing.nominal_dt_s" => "Time step assumed when stamps do not advance, s.",
         "depth" => "Depth source for the controller.",
         "depth.source" => "vden (network), shading (inverse-square light falloff, classical; robot-ready) or oracle (renderer truth, sim-only; named oracle in outputs).",
-        "depth.model" => "ONNX model path.",
+        "depth.model" => "ONNX model path (default: the 8-bit assets/vden-small-int8.onnx; the float assets/vden-small.onnx is 0.1-0.2 points of deep-region IoU better and about 1.6 times slower).",
         "depth.threads" => "ONNX Runtime threads.",
         _ => return crate::faults::field_doc(path).or_else(|| crate::safety::field_doc(path)),
     })

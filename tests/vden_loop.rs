@@ -1,4 +1,4 @@
-//! The whole loop with VDEN depth (assets/vden-small.onnx through ONNX Runtime) on a shortened
+//! The whole loop with VDEN depth (the default assets/vden-small-int8.onnx through ONNX Runtime) on a shortened
 //! Task 1 run: the network's depth reaches the controller, outputs name the source `vden`, and
 //! its deep region matches the truth. Needs ORT_DYLIB_PATH (scripts/setup.sh, which scripts/test runs).
 

@@ -1,8 +1,10 @@
 //! VDEN inference (paper section II.A): the ViT depth network, trained in `tools/vden/` and
 //! exported to ONNX, run through ONNX Runtime (`ort`, the library loaded dynamically).
 //!
-//! The model ships with a JSON card beside it (`assets/vden-small.json` next to
-//! `assets/vden-small.onnx`) that fixes the contract between training and inference:
+//! Two models ship, each with a JSON card beside it (`assets/vden-small.json` next to
+//! `assets/vden-small.onnx`, the float network; `assets/vden-small-int8.{json,onnx}`, the same
+//! network quantized to 8 bits by `tools/vden/quantize.py`, which the scenarios run by default).
+//! The card fixes the contract between training and inference:
 //!
 //! * `input`: tensor name and NCHW shape `[1, 3, S, S]`, and the normalisation
 //!   `x = (rgb * scale - mean) / std` per channel;

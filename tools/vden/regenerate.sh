@@ -17,6 +17,8 @@
 # 200-step warm-up and cosine decay; the held-out sets are evaluated (logged only) every 2000 steps.
 # Stage 3: VDEN_STEPS3 (default 2400) more steps from stage 2, the same loss, learning rate 1e-4
 # (100-step warm-up, cosine), batch-order seed 1. The card's training.stages lists all three.
+# Stage 4: the float model quantized to 8 bits (tools/vden/quantize.py; assets/vden-small-int8.*),
+# the model the scenarios run by default.
 #
 # Environment: PYTHON (default: python3 with requirements.txt installed), ENDOTWIN (default:
 # scripts/endotwin), VDEN_FRAMES (frames per training set, default 1000), VDEN_STEPS (stage-2
@@ -76,5 +78,16 @@ cat "$R/stage2.log" "$R/train.log" >assets/vden-small.train.log
 cp tools/vden/runs/vden-small.eval.json assets/vden-small.eval.json
 "$PY" tools/vden/export.py --checkpoint tools/vden/runs/vden-small.pt --out assets/vden-small.onnx \
   --train-log tools/vden/runs/train.log --command "tools/vden/regenerate.sh (VDEN_FRAMES=$N VDEN_STEPS=$STEPS VDEN_STEPS3=$STEPS3 VDEN_BASE=$BASE VDEN_BASE_REV=$REV)"
-# The Rust inference test's fixture (controller/tests/vden_onnx.rs).
+# Stage 4: the 8-bit model the scenarios run (tools/vden/quantize.py), calibrated on 100 more
+# training-seed renders of each task phantom (never the held-out sets).
+calib=()
+for t in 1 2 3; do
+  out="$D/calib-task$t-s101"
+  [ -f "$out/summary.json" ] || "$EN" render "scenarios/task$t.toml" --frames 100 --seed 101 --randomize --out "$out" >/dev/null
+  calib+=("$out")
+done
+"$PY" tools/vden/quantize.py --model assets/vden-small.onnx --out assets/vden-small-int8.onnx --calib "${calib[@]}" \
+  --eval "${evals[@]}" --command "tools/vden/regenerate.sh (stage 4)"
+# The Rust inference tests' fixtures (controller/tests/vden_onnx.rs).
 "$PY" tools/vden/make_fixture.py --model assets/vden-small.onnx --image "$D/eval-task3-s901/rgb/00050.png" --out controller/tests/fixtures/vden
+"$PY" tools/vden/make_fixture.py --model assets/vden-small-int8.onnx --image "$D/eval-task3-s901/rgb/00050.png" --out controller/tests/fixtures/vden-int8
