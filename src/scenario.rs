@@ -484,6 +484,7 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "camera.fps" => "Frame rate = control rate, Hz.",
         "camera.noise_std" => "Sensor noise standard deviation, 8-bit grey levels.",
         "camera.adapter" => "Render adapter: auto, gl or vulkan (env ENDOTWIN_ADAPTER overrides).",
+        "camera.level_of_detail" => "Draw distant stretches of a builtin or generated phantom from fewer rings (image shift <= 0.25 px; Task 1 frames 4.7 -> 3.6 ms); false = the exact mesh in every frame.",
         "lights" => "Light guides at the tip beside the lens.",
         "lights.count" => "Number of lights.",
         "lights.offset_m" => "Distance of each light from the lens centre, m.",

@@ -15,7 +15,7 @@ fn main() {
     runs.push((&mucosa, *sides.last().unwrap_or(&256)));
     for (p, side) in runs {
         let cam = CameraConfig { width: side, height: side, ..CameraConfig::default() };
-        match bench_render(p, &cam, &LightConfig::default(), frames) {
+        match bench_render(p, &cam, &LightConfig::default(), frames, true) {
             Ok(b) => println!("{}", serde_json::json!({ "material": format!("{:?}", p.material), "bench": b })),
             Err(e) => {
                 eprintln!("render bench failed: {e}");

@@ -238,11 +238,16 @@ pub struct CameraConfig {
     /// Render adapter override: `auto`, `gl`, `vulkan`; the `ENDOTWIN_ADAPTER` environment
     /// variable takes precedence.
     pub adapter: String,
+    /// Whether distant stretches of a ring-sweep phantom may be drawn from fewer rings, within
+    /// a quarter-pixel bound (`render::lod`): faster on long straight views, but the frames and
+    /// the true depth are then those of a slightly different mesh. Default `false`: the exact
+    /// mesh in every frame.
+    pub level_of_detail: bool,
 }
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        Self { width: 128, height: 128, fov_deg: 140.0, distortion: [0.0; 4], fps: 30.0, noise_std: 1.0, adapter: "auto".into() }
+        Self { width: 128, height: 128, fov_deg: 140.0, distortion: [0.0; 4], fps: 30.0, noise_std: 1.0, adapter: "auto".into(), level_of_detail: false }
     }
 }
 

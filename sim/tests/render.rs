@@ -256,3 +256,72 @@ fn sim_camera_exposes_at_its_frame_rate() {
     let centre = d[32 * 64 + 32] as f64;
     assert!((centre - Z_CAP).abs() < 1e-3 * Z_CAP, "centre depth {centre}");
 }
+
+/// Frames of Task 1 along its centreline, exact and with level of detail.
+fn task1_frames(level_of_detail: bool) -> (Vec<RenderedFrame>, f64) {
+    let p = Phantom::builtin(endotwin_sim::config::BuiltinPhantom::Task1);
+    let cam = CameraConfig { level_of_detail, ..CameraConfig::default() };
+    let mut r = renderer(&p, &cam, &LightConfig::default());
+    let poses = endotwin_sim::dataset::centreline_poses(&p, 40, None).expect("poses");
+    let mut rng = SimRng::new(3);
+    let mut drawn = 0;
+    let frames = poses
+        .iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let f = r.render(&q.world_from_camera, Stamp::new(i as u64, i as u64), &mut rng).expect("render");
+            drawn += r.last_drawn_triangles();
+            f
+        })
+        .collect();
+    (frames, drawn as f64 / poses.len() as f64)
+}
+
+#[test]
+fn level_of_detail_draws_fewer_triangles_and_stays_within_its_bound() {
+    // Along Task 1 (long straight views): the coarse frames against the exact ones.
+    let (exact, drawn_exact) = task1_frames(false);
+    let (lod, drawn_lod) = task1_frames(true);
+    assert!(drawn_lod < 0.5 * drawn_exact, "triangles drawn: {drawn_lod} with level of detail, {drawn_exact} without");
+    let (mut grey, mut n, mut far_off, mut depth_n) = (0.0, 0usize, 0usize, 0usize);
+    for (a, b) in exact.iter().zip(&lod) {
+        for (x, y) in a.frame.rgb.iter().zip(&b.frame.rgb) {
+            grey += (*x as f64 - *y as f64).abs();
+            n += 1;
+        }
+        for (x, y) in a.depth_m.iter().zip(&b.depth_m) {
+            assert_eq!(x.is_nan(), y.is_nan(), "a surface appeared or vanished");
+            if x.is_finite() {
+                depth_n += 1;
+                if (x - y).abs() > 0.01 * x {
+                    far_off += 1;
+                }
+            }
+        }
+    }
+    let grey = grey / n as f64;
+    let far_off = far_off as f64 / depth_n as f64;
+    eprintln!("level of detail: {drawn_lod:.0} vs {drawn_exact:.0} triangles, mean |grey diff| {grey:.4}, depth off by > 1 %: {:.4} %", 100.0 * far_off);
+    // Measured 0.02 grey levels and 0.1 % of pixels (silhouettes); a wrong level would show
+    // as whole chunks displaced.
+    assert!(grey < 0.2, "mean |grey diff| {grey}");
+    assert!(far_off < 0.005, "{} % of pixels' depth off by more than 1 %", 100.0 * far_off);
+}
+
+#[test]
+fn distance_culling_changes_no_pixel() {
+    // The exact renderer culls chunks beyond 1.5 x the previous frame's deepest pixel and
+    // redraws whole when a frame reaches that limit: its frames equal a fresh renderer's (which
+    // draws its first frame with nothing culled) bit for bit.
+    let p = Phantom::builtin(endotwin_sim::config::BuiltinPhantom::Task3);
+    let cam = CameraConfig::default();
+    let mut running = renderer(&p, &cam, &LightConfig::default());
+    let poses = endotwin_sim::dataset::centreline_poses(&p, 30, None).expect("poses");
+    for (i, q) in poses.iter().enumerate() {
+        let a = running.render(&q.world_from_camera, Stamp::new(i as u64, i as u64), &mut SimRng::new(i as u64)).expect("render");
+        let mut fresh = renderer(&p, &cam, &LightConfig::default());
+        let b = fresh.render(&q.world_from_camera, Stamp::new(i as u64, i as u64), &mut SimRng::new(i as u64)).expect("render");
+        assert_eq!(a.frame.rgb, b.frame.rgb, "frame {i}: colour");
+        assert!(a.depth_m.iter().zip(&b.depth_m).all(|(x, y)| x.to_bits() == y.to_bits()), "frame {i}: depth");
+    }
+}

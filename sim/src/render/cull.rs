@@ -18,6 +18,8 @@ use std::ops::Range;
 
 use nalgebra::{Isometry3, Point3};
 
+use super::lod::{Level, LodRule};
+
 /// Triangles per chunk: about 13 rings of a 40-vertex tube (50 mm of a builtin phantom).
 pub const CHUNK_TRIANGLES: usize = 1024;
 
@@ -33,6 +35,9 @@ pub struct Chunk {
     pub centre_m: [f64; 3],
     /// Radius of the bounding sphere, m.
     pub radius_m: f64,
+    /// Coarser versions, finest first (empty unless the mesh is a ring sweep: see
+    /// [`super::lod`]).
+    pub levels: Vec<Level>,
 }
 
 /// Splits the mesh into chunks of at most `per_chunk` consecutive triangles.
@@ -51,7 +56,7 @@ pub fn chunks(vertices: &[[f64; 3]], triangles: &[[u32; 3]], per_chunk: usize) -
         let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
         let r = pts().map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()).fold(0.0, f64::max);
         let first = (k * per_chunk) as u32;
-        out.push(Chunk { triangles: first..first + run.len() as u32, centre_m: c, radius_m: r });
+        out.push(Chunk { triangles: first..first + run.len() as u32, centre_m: c, radius_m: r, levels: Vec::new() });
     }
     out
 }
@@ -72,8 +77,9 @@ pub fn sphere_visible(centre: &Point3<f64>, radius_m: f64, theta_clip: f64, far_
 }
 
 /// Triangle ranges to draw for a camera at `world_from_camera`: the visible chunks, adjacent
-/// ones merged, in mesh order.
-pub fn visible_ranges(chunks: &[Chunk], world_from_camera: &Isometry3<f64>, theta_clip: f64, far_m: f64) -> Vec<Range<u32>> {
+/// ones merged, in mesh order. With `lod`, each visible chunk is drawn at the coarsest of its
+/// levels the rule allows (see [`super::lod`]); without, always whole (the exact mesh).
+pub fn visible_ranges(chunks: &[Chunk], world_from_camera: &Isometry3<f64>, theta_clip: f64, far_m: f64, lod: Option<&LodRule>) -> Vec<Range<u32>> {
     let cam_from_world = world_from_camera.inverse();
     let mut out: Vec<Range<u32>> = Vec::new();
     for c in chunks {
@@ -81,9 +87,13 @@ pub fn visible_ranges(chunks: &[Chunk], world_from_camera: &Isometry3<f64>, thet
         if !sphere_visible(&p, c.radius_m, theta_clip, far_m) {
             continue;
         }
+        let tris = match lod.and_then(|rule| rule.choose(c, &p, theta_clip)) {
+            Some(level) => level.triangles.clone(),
+            None => c.triangles.clone(),
+        };
         match out.last_mut() {
-            Some(last) if last.end == c.triangles.start => last.end = c.triangles.end,
-            _ => out.push(c.triangles.clone()),
+            Some(last) if last.end == tris.start => last.end = tris.end,
+            _ => out.push(tris),
         }
     }
     out
@@ -130,7 +140,7 @@ mod tests {
             );
             for theta_clip in [1.2, 2.0, 2.8] {
                 for far in [0.05, 20.0] {
-                    let ranges = visible_ranges(&ch, &pose, theta_clip, far);
+                    let ranges = visible_ranges(&ch, &pose, theta_clip, far, None);
                     let inv = pose.inverse();
                     for (j, tri) in t.iter().enumerate() {
                         let drawn = ranges.iter().any(|r| r.contains(&(j as u32)));

@@ -46,6 +46,30 @@
 //! 128 x 128 frames take 4.7 instead of 5.9 ms on one llvmpipe thread (Task 1 and 3, quiet).
 //! A lens outside the lumen would see through the near wall to the inside of the far one.
 //!
+//! # Distance culling
+//!
+//! Chunks ([`cull`]) that lie wholly beyond a distance `F` of the lens are not drawn. `F` is
+//! 1.5 x the deepest pixel of the previous frame + 3 cm (at least 0.1 m). Such a frame is kept
+//! only if its deepest pixel `d` satisfies 1.2 d + 3 cm <= `F` and no pixel is empty: then every
+//! pixel's surface lies well in front of every skipped triangle (whose interpolated z-buffer
+//! values all exceed `F`), so the depth tests, and with them the frame, are the same as with
+//! nothing skipped. Otherwise the frame is drawn again whole ([`Renderer::redraws`]). Measured:
+//! the 600 frames of the back-face comparison above are byte-identical with and without it;
+//! 1 % of Task 1 and Task 3 benchmark frames are drawn twice.
+//!
+//! # Level of detail
+//!
+//! With [`CameraConfig::level_of_detail`] (off by default), distant chunks of the builtin and
+//! generated phantoms (ring sweeps) are drawn from every 2nd to 16th ring within a
+//! quarter-pixel displacement bound ([`lod`]). Measured on the same 150-frame sets
+//! against the exact mesh: Task 1 and Task 2 frames differ by 0.024 and 0.014 grey levels on
+//! average, 0.075 and 0.042 % of pixels by more than 4 levels (silhouette pixels; at most 42);
+//! ray depth by 0.33 % and 0.21 % at the 99th percentile (single silhouette pixels up to 3.6 x,
+//! where the ray now meets the farther wall); the deepest-5 % region's IoU with the exact one
+//! is 0.998 on average (lowest 0.987). Task 3 and the unseen phantom are unchanged: their folds
+//! and bends leave no chunk coarsenable within the bound at the distances they are seen. Task 1
+//! draws 3 500 instead of 13 300 triangles a frame, 3.6 instead of 4.7 ms (one llvmpipe thread).
+//!
 //! # Outputs
 //!
 //! [`RenderedFrame::depth_m`] is the **ray distance** (Euclidean distance from the camera
@@ -63,6 +87,7 @@ pub mod camera;
 pub mod cull;
 pub mod lens;
 pub mod lighting;
+pub mod lod;
 pub mod testmesh;
 pub mod texture;
 
@@ -86,6 +111,16 @@ pub const ADAPTER_ENV: &str = "ENDOTWIN_ADAPTER";
 
 /// Far limit of the renderer's visibility buffer, in metres (beyond it nothing is drawn).
 pub const FAR_M: f64 = 20.0;
+
+/// Distance culling: a frame drawn within `F` is kept if `margin x deepest + slack <= F`.
+const DISTANCE_CULL_MARGIN: f64 = 1.2;
+/// Distance culling slack, m (covers the interpolated z-buffer value's excess over the exact
+/// ray depth: at most a triangle's size).
+const DISTANCE_CULL_SLACK_M: f64 = 0.03;
+/// The next frame is culled at `growth x deepest + slack`.
+const DISTANCE_CULL_GROWTH: f64 = 1.5;
+/// The distance culling never goes below this, m.
+const DISTANCE_CULL_MIN_M: f64 = 0.1;
 
 /// Why the camera could not render.
 #[derive(Debug, Error)]
@@ -316,8 +351,17 @@ pub struct Renderer {
     uniform_buf: wgpu::Buffer,
     vertex_buf: wgpu::Buffer,
     index_buf: wgpu::Buffer,
-    index_count: u32,
+    /// Triangles of the phantom's mesh (the index buffer holds the coarse levels after them).
+    mesh_triangles: usize,
+    /// Triangles drawn for the last frame.
+    last_drawn: usize,
+    /// The distance culling of the next frame, m (see the module doc).
+    far_cull_m: f64,
+    /// Frames drawn twice.
+    redraws: u64,
     chunks: Vec<cull::Chunk>,
+    /// The level-of-detail rule (`None`: the exact mesh everywhere).
+    lod: Option<lod::LodRule>,
     theta_clip: f64,
     color_tex: wgpu::Texture,
     depth_tex: wgpu::Texture,
@@ -335,7 +379,7 @@ pub struct Renderer {
 
 impl std::fmt::Debug for Renderer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Renderer").field("adapter", &self.adapter).field("intrinsics", &self.intrinsics).field("triangles", &(self.index_count / 3)).finish()
+        f.debug_struct("Renderer").field("adapter", &self.adapter).field("intrinsics", &self.intrinsics).field("triangles", &self.mesh_triangles).finish()
     }
 }
 
@@ -440,7 +484,21 @@ impl Renderer {
         // Geometry.
         let normals = vertex_normals(&phantom.mesh.vertices, &phantom.mesh.triangles);
         let verts: Vec<Vertex> = phantom.mesh.vertices.iter().zip(&normals).map(|(p, n)| Vertex { pos: [p[0] as f32, p[1] as f32, p[2] as f32], nrm: *n }).collect();
-        let indices: Vec<u32> = phantom.mesh.triangles.iter().flatten().copied().collect();
+        // Chunks for culling, with coarser levels when the mesh is a ring sweep (see `lod`); the
+        // coarse triangles follow the mesh's own in the index buffer.
+        let (chunks, coarse) = match lod::detect(&phantom.mesh.triangles, phantom.mesh.vertices.len()) {
+            Some(layout) => {
+                let (mut chunks, coarse) = lod::ring_chunks(&phantom.mesh.vertices, &normals, &layout, phantom.mesh.triangles.len());
+                let tail = layout.sweep_triangles();
+                for mut c in cull::chunks(&phantom.mesh.vertices, &phantom.mesh.triangles[tail..], cull::CHUNK_TRIANGLES) {
+                    c.triangles = c.triangles.start + tail as u32..c.triangles.end + tail as u32;
+                    chunks.push(c);
+                }
+                (chunks, coarse)
+            }
+            None => (cull::chunks(&phantom.mesh.vertices, &phantom.mesh.triangles, cull::CHUNK_TRIANGLES), Vec::new()),
+        };
+        let indices: Vec<u32> = phantom.mesh.triangles.iter().chain(&coarse).flatten().copied().collect();
         let vertex_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("phantom vertices"), contents: bytemuck::cast_slice(&verts), usage: wgpu::BufferUsages::VERTEX });
         let index_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some("phantom indices"), contents: bytemuck::cast_slice(&indices), usage: wgpu::BufferUsages::INDEX });
 
@@ -560,8 +618,12 @@ impl Renderer {
             uniform_buf,
             vertex_buf,
             index_buf,
-            index_count: indices.len() as u32,
-            chunks: cull::chunks(&phantom.mesh.vertices, &phantom.mesh.triangles, cull::CHUNK_TRIANGLES),
+            mesh_triangles: phantom.mesh.triangles.len(),
+            last_drawn: 0,
+            far_cull_m: FAR_M,
+            redraws: 0,
+            lod: (camera.level_of_detail && chunks.iter().any(|c| !c.levels.is_empty())).then(|| lod::LodRule::new(intrinsics.fx.max(intrinsics.fy), k)),
+            chunks,
             theta_clip,
             color_tex,
             depth_tex,
@@ -597,9 +659,21 @@ impl Renderer {
         &self.adapter
     }
 
-    /// Number of triangles drawn per frame.
+    /// Number of triangles of the phantom's mesh.
     pub fn triangles(&self) -> usize {
-        self.index_count as usize / 3
+        self.mesh_triangles
+    }
+
+    /// Triangles drawn for the last frame (after culling and level of detail).
+    pub fn last_drawn_triangles(&self) -> usize {
+        self.last_drawn
+    }
+
+    /// Whether distant chunks may be drawn coarser (see [`lod`]; it applies to ring-sweep
+    /// phantoms only; the initial setting is [`CameraConfig::level_of_detail`]). Off, every
+    /// frame is drawn from the exact mesh.
+    pub fn set_level_of_detail(&mut self, on: bool) {
+        self.lod = if on { self.chunks.iter().any(|c| !c.levels.is_empty()).then(|| lod::LodRule::new(self.intrinsics.fx.max(self.intrinsics.fy), lens::distortion(&self.intrinsics))) } else { None };
     }
 
     /// Renders the view from `world_from_camera` (OpenCV camera axes: x right, y down, z
@@ -616,6 +690,31 @@ impl Renderer {
         self.uniforms.noise_seed = [seed as u32, (seed >> 32) as u32, stamp.seq as u32, 0];
         self.queue.write_buffer(&self.uniform_buf, 0, bytemuck::bytes_of(&self.uniforms));
 
+        // Draw only what lies within `far_cull_m`; the frame is exact if every pixel's surface
+        // is well inside that distance (see "Distance culling" in the module doc), else it is
+        // drawn again with nothing left out.
+        let far = self.far_cull_m;
+        let (mut rgb, mut depth_m) = self.draw_and_read(world_from_camera, far)?;
+        let mut deepest = depth_m.iter().fold(0.0f32, |a, &d| if d.is_nan() { f32::INFINITY } else { a.max(d) }) as f64;
+        if far < FAR_M && !(deepest * DISTANCE_CULL_MARGIN + DISTANCE_CULL_SLACK_M <= far) {
+            (rgb, depth_m) = self.draw_and_read(world_from_camera, FAR_M)?;
+            deepest = depth_m.iter().fold(0.0f32, |a, &d| if d.is_nan() { f32::INFINITY } else { a.max(d) }) as f64;
+            self.redraws += 1;
+        }
+        // The next frame's distance: room for the view to open up by half.
+        self.far_cull_m = if deepest.is_finite() { (DISTANCE_CULL_GROWTH * deepest + DISTANCE_CULL_SLACK_M).clamp(DISTANCE_CULL_MIN_M, FAR_M) } else { FAR_M };
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        Ok(RenderedFrame { frame: CameraFrame { stamp, width: w, height: h, rgb, intrinsics: self.intrinsics.clone() }, depth_m })
+    }
+
+    /// Frames drawn twice so far because the distance-culled draw reached its limit.
+    pub fn redraws(&self) -> u64 {
+        self.redraws
+    }
+
+    /// One draw of the chunks that can reach the image within `far_m` of the lens, and the
+    /// read-back of colour (RGB8) and ray depth (m, NaN = no surface).
+    fn draw_and_read(&mut self, world_from_camera: &Isometry3<f64>, far_m: f64) -> Result<(Vec<u8>, Vec<f32>), RenderError> {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera frame") });
         {
             // Colour clears to black; depth clears to the bits of 0.0 (no surface).
@@ -637,7 +736,9 @@ impl Renderer {
             pass.set_vertex_buffer(0, self.vertex_buf.slice(..));
             pass.set_index_buffer(self.index_buf.slice(..), wgpu::IndexFormat::Uint32);
             // Only the chunks that can reach the image (exact: see `cull`).
-            for r in cull::visible_ranges(&self.chunks, world_from_camera, self.theta_clip, FAR_M) {
+            self.last_drawn = 0;
+            for r in cull::visible_ranges(&self.chunks, world_from_camera, self.theta_clip, far_m, self.lod.as_ref()) {
+                self.last_drawn += r.len();
                 pass.draw_indexed(3 * r.start..3 * r.end, 0, 0..1);
             }
         }
@@ -689,7 +790,7 @@ impl Renderer {
         }
         self.readback.unmap();
         self.take_errors()?;
-        Ok(RenderedFrame { frame: CameraFrame { stamp, width: w, height: h, rgb, intrinsics: self.intrinsics.clone() }, depth_m })
+        Ok((rgb, depth_m))
     }
 }
 
@@ -712,27 +813,36 @@ pub struct RenderBench {
     pub height: u32,
     /// Frames timed (after warm-up).
     pub frames: usize,
-    /// Triangles drawn per frame.
+    /// Triangles of the phantom's mesh.
     pub triangles: usize,
+    /// Triangles drawn per frame, mean (after culling and level of detail).
+    pub drawn_triangles_mean: f64,
+    /// Whether distant chunks were drawn coarser ([`Renderer::set_level_of_detail`]).
+    pub level_of_detail: bool,
+    /// Fraction of frames drawn twice (the distance culling's limit was reached).
+    pub redraw_fraction: f64,
     /// The adapter used.
     pub adapter: AdapterDescription,
 }
 
 /// Times `frames` renders (plus read-back) of `phantom` with the camera moving along its
 /// centreline (3 warm-up frames first). A benchmark, not simulation logic: it reads the wall clock.
-pub fn bench_render(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize) -> Result<RenderBench, RenderError> {
+pub fn bench_render(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, frames: usize, level_of_detail: bool) -> Result<RenderBench, RenderError> {
     let mut r = Renderer::new(phantom, camera, lights)?;
+    r.set_level_of_detail(level_of_detail);
     let poses = crate::dataset::centreline_poses(phantom, frames.max(1), None)?;
     let mut rng = SimRng::new(0).fork("bench.render");
     for p in poses.iter().take(3) {
         r.render(&p.world_from_camera, Stamp::default(), &mut rng)?;
     }
     let mut ms = Vec::with_capacity(poses.len());
+    let mut drawn = 0usize;
     let start = Instant::now();
     for (i, p) in poses.iter().enumerate() {
         let t = Instant::now();
         r.render(&p.world_from_camera, Stamp::new(i as u64, i as u64), &mut rng)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
+        drawn += r.last_drawn_triangles();
     }
     let total = start.elapsed().as_secs_f64();
     ms.sort_by(f64::total_cmp);
@@ -747,6 +857,9 @@ pub fn bench_render(phantom: &Phantom, camera: &CameraConfig, lights: &LightConf
         height: camera.height,
         frames: n,
         triangles: r.triangles(),
+        drawn_triangles_mean: drawn as f64 / n.max(1) as f64,
+        level_of_detail: r.lod.is_some(),
+        redraw_fraction: r.redraws() as f64 / (n + 3).max(1) as f64,
         adapter: r.adapter().clone(),
     })
 }
