@@ -324,12 +324,14 @@ fn frame_hash(f: &CameraFrame) -> u64 {
     h
 }
 
+/// The upper median (element `len / 2` in `total_cmp` order), found by selection in O(n)
+/// (sorting every FBG sample's channels was a third of the navigator's step).
 fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
+    let mid = v.len() / 2;
+    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
 }
 
 impl Supervisor {
