@@ -209,13 +209,14 @@ pub struct PhysicsConfig {
     pub gravity_m_s2: [f64; 3],
     /// Coulomb friction coefficient between the endoscope and the phantom wall.
     pub wall_friction: f64,
-    /// Solver iterations (rapier substeps) per step (default 4, chosen by `validate physics`).
+    /// Solver iterations (rapier substeps) per step (default 2: 1 ms substeps of 2 PGS sweeps,
+    /// chosen by `validate physics` and the closed loop; was 4 of one sweep).
     pub solver_iterations: u32,
 }
 
 impl Default for PhysicsConfig {
     fn default() -> Self {
-        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 4 }
+        Self { dt_s: 0.002, gravity_m_s2: [0.0, -9.81, 0.0], wall_friction: 0.1, solver_iterations: 2 }
     }
 }
 

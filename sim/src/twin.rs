@@ -207,19 +207,20 @@ impl Twin {
             self.body.step(self.command);
             self.t_ns += self.dt_ns;
             if self.next_fibre_ns <= self.t_ns {
-                let strain = self.body.strain();
+                // The strain of this step, read by every sample it holds for (computed once).
+                let eps = self.fibre.core_strains(&self.body.strain());
                 while self.next_fibre_ns <= self.t_ns {
-                    self.sample_fibre(self.next_fibre_ns, &strain);
+                    self.sample_fibre(self.next_fibre_ns, &eps);
                     self.next_fibre_ns += self.fibre_period_ns;
                 }
             }
         }
     }
 
-    fn sample_fibre(&mut self, t_ns: u64, strain: &[crate::truth::RodStrain]) {
+    fn sample_fibre(&mut self, t_ns: u64, eps: &[f64]) {
         let dt_k = self.temperature_drift_k_per_s * t_ns as f64 * 1e-9;
         let stamp = Stamp::new(t_ns, self.fibre_seq);
-        let s = self.fibre.sample(stamp, strain, dt_k, &mut self.rng_fibre);
+        let s = self.fibre.sample_strained(stamp, eps, dt_k, &mut self.rng_fibre);
         self.fibre_seq += 1;
         if self.fibre_queue.len() >= FIBRE_QUEUE_LEN {
             self.fibre_queue.pop_front();
@@ -252,8 +253,8 @@ impl FbgInterrogator for Twin {
     type Error = TwinError;
     fn read(&mut self, _now: Stamp) -> Result<Option<FbgSample>, TwinError> {
         if self.fibre_seq == 0 {
-            let strain = self.body.strain();
-            self.sample_fibre(self.t_ns, &strain);
+            let eps = self.fibre.core_strains(&self.body.strain());
+            self.sample_fibre(self.t_ns, &eps);
             self.next_fibre_ns = self.t_ns + self.fibre_period_ns;
         }
         Ok(self.fibre_queue.pop_front())

@@ -12,8 +12,12 @@
 //! * a 1 m insertion into the Task 3 phantom at 20 mm/s with the tip steered along the
 //!   centreline by a scripted (truth-based) command: penetration <= 1 mm, no NaN, progress > 0.9 m.
 //!
-//! Status (default chain: 25 cells / 26 rapier bodies, 4 solver substeps, dt 2 ms, joint
-//! damping 0, link rotary inertia x100): every check passes, the static ones within 0.1 %.
+//! Status (default chain: 25 cells / 26 rapier bodies, dt 2 ms, 2 solver substeps of 2 PGS
+//! sweeps, joint damping 0, link rotary inertia x100): every check passes, the static ones
+//! within 0.8 % (gravity sag +0.78 %, end-torque twist +0.20 %, the others within 0.15 %).
+//! The former default (4 substeps of one sweep) was within 0.1 % at 1.6 times the closed-loop
+//! physics cost; the 1 ms substep with one sweep missed the sag by 3.7 % at x100 (1.9 % at x400, see
+//! [`crate::body::rod::INTERNAL_PGS_ITERATIONS`] and [`crate::body::DEFAULT_INERTIA_SCALE`]).
 //! The earlier softness of the impulse chain (+6 % to +18 % at 32 substeps) was a solver bias
 //! of rapier's soft constraints, not of the rod model: the static equilibrium reached by one
 //! PGS sweep plus one unbiased stabilisation sweep per substep departs from the spring law by
@@ -21,7 +25,7 @@
 //! regularisation) and with (omega h)^2, omega = sqrt(k / I) of a link; see
 //! [`crate::body::DEFAULT_INERTIA_SCALE`] for the inertia scaling and its cost. Measured with
 //! 25 links, zero joint damping: small-load error +55 % at 4 substeps and -0.004 % at 32 with
-//! the links' own inertia; +0.03 % at 4 substeps with 100x rotary inertia. The Task 3 insertion
+//! the links' own inertia; +0.03 % at 4 substeps with 100x rotary inertia (dt 2 ms). The Task 3 insertion
 //! needs about 15 N of push past the sigmoid (default wheel limit 20 N).
 
 use nalgebra::Vector3;

@@ -69,7 +69,8 @@ fn insertion_moves_the_tip_and_truth_is_filled() {
     assert_eq!(t0.strain.len(), 25);
     assert!((t0.insertion_m - 0.15).abs() < 1e-4, "{}", t0.insertion_m);
     assert!((t0.progress_m - 0.15).abs() < 2e-3, "{}", t0.progress_m);
-    for _ in 0..500 {
+    // 1 s of physics steps.
+    for _ in 0..(1.0 / PhysicsConfig::default().dt_s).round() as usize {
         b.step([0.0, 0.0, 0.02]);
     }
     let t1 = b.truth();
@@ -84,7 +85,8 @@ fn insertion_moves_the_tip_and_truth_is_filled() {
 #[test]
 fn tendon_bends_the_tip() {
     let (mut b, _) = body(1);
-    for _ in 0..300 {
+    // 0.6 s of physics steps.
+    for _ in 0..(0.6 / PhysicsConfig::default().dt_s).round() as usize {
         b.step([1.0, 0.0, 0.0]);
     }
     let t = b.truth();
@@ -115,7 +117,8 @@ fn wheels_slip_under_high_resistance() {
         &mut rng,
     )
     .unwrap();
-    for _ in 0..2000 {
+    // 4 s of physics steps.
+    for _ in 0..(4.0 / PhysicsConfig::default().dt_s).round() as usize {
         b.step([0.0, 0.0, 0.04]);
     }
     let t = b.truth();

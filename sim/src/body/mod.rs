@@ -557,16 +557,22 @@ pub const USE_MULTIBODY: bool = false;
 
 /// Rotational inertia factor of the links (see [`RodParams::inertia_scale`]): 100.
 ///
-/// Why: rapier's soft-constraint solver (one PGS sweep per substep plus an unbiased
+/// Why: rapier's soft-constraint solver (PGS sweeps per substep plus an unbiased
 /// stabilisation sweep) reaches a static equilibrium that differs from the spring law by a
 /// bias that grows with (omega h)^2, omega the highest joint frequency sqrt(k / I) and h the
 /// substep. A link's own rotary inertia is tiny (torsion: 1/2 m r^2), so that bias was +9 %
 /// on the end-torque twist at 32 substeps. Scaling the links' rotary inertia (not their mass,
 /// not any stiffness) lowers omega tenfold: the statics (`validate physics`) then match the
-/// analytic answers within 0.1 % at 4 substeps. The price is in the dynamics only: the
-/// torsional wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope), and
-/// bending acquires a Rayleigh rotary-inertia term with radius of gyration r_g = sqrt(100
-/// (l^2/12 + r^2/4)) = 0.13 m, so a bending mode of wavenumber k is slowed by
+/// analytic answers within 0.1 % at 0.5 ms substeps (dt 2 ms, the former 4 substeps) and within
+/// 0.8 % at the default 1 ms (2 substeps of 2 PGS sweeps: end-torque twist +0.20 %, gravity sag
+/// +0.78 %). Keeping omega h as at 0.5 ms would take x400 (twist +0.00 %, sag +0.37 %), but
+/// that slows the tendon-bent tip (r_g k about 3.8 for the 0.12 m active section) to about half
+/// its x100 response, and the adaptive visual servo then oscillates: Task 1 with oracle depth,
+/// 30 s (dt 4 ms, 4 substeps), mean image error 13.8 px at x400 against 1.6 px at x100 and
+/// 1.4 px with the former 4 substeps of 0.5 ms. The price of x100 is in the dynamics only: the torsional
+/// wave slows from about 170 m/s to 17 m/s (about 60 ms over the 1 m scope), and bending
+/// acquires a Rayleigh rotary-inertia term with radius of gyration
+/// r_g = sqrt(100 (l^2/12 + r^2/4)) = 0.12 m, so a bending mode of wavenumber k is slowed by
 /// 1 / sqrt(1 + (r_g k)^2): about 3 % for the first mode of a free 1 m cantilever, about 20 %
 /// for that of a free 0.3 m length, more for shorter waves. The insertion is quasi-static
 /// (20 mm/s, lumen damping), where this does not show; a dynamic study should lower it.

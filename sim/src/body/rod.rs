@@ -17,7 +17,9 @@
 //! * Static accuracy: rapier's soft-constraint substepping reaches an equilibrium off the
 //!   spring law by a bias of order (omega h)^2 (omega = sqrt(k / I) of a link, h the substep);
 //!   the links carry 100x their rotary inertia ([`RodParams::inertia_scale`], statics
-//!   unchanged), which brings the bias below 0.1 % at 4 substeps of a 2 ms step.
+//!   unchanged) and the solver runs 2 PGS sweeps a substep ([`INTERNAL_PGS_ITERATIONS`]),
+//!   which bring the bias below 0.8 % at 2 substeps of a 2 ms step (below 0.1 % with the
+//!   former 4 substeps of one sweep).
 //! * Rest angles of the joints are settable (the tendons use them to impose curvature).
 //!
 //! Why impulse joints and not rapier multibodies: the reduced-coordinate multibody solve is
@@ -35,9 +37,39 @@ pub const WALL_GROUP: Group = Group::GROUP_2;
 /// Natural frequency of the (soft-constraint) wall contacts, in Hz.
 pub const CONTACT_HZ: f32 = 1000.0;
 
-/// Largest drift of a contact pair for which rapier reuses its contact points, in metres
-/// (the contact prediction distance).
-pub const CONTACT_RECYCLE_M: f32 = 0.001;
+/// Distance below which rapier generates (speculative) contact points between a link and a
+/// wall, in metres (0.5 mm; was 1 mm).
+///
+/// Every predicted point is a constraint solved in every sweep of every substep, so the
+/// distance sets much of the solver's cost; it must exceed what a link travels towards a wall
+/// in one step (0.5 mm in 2 ms is 0.25 m/s, several times the scope's lateral speeds when it
+/// steers). Measured on the Task 3 closed loop (oracle depth, 20 s, dt 4 ms, 4 substeps of 2
+/// sweeps, 4x rotary inertia): physics per control step 6.1 ms at 1 mm, 5.4 ms at 0.75 mm,
+/// 5.0 ms at 0.5 mm, with 0.48, 0.51 and 0.55 mm of penetration on the 1 m Task 3 insertion of
+/// `validate physics` (progress 1.18 m in all three). With the defaults (dt 2 ms, 2 substeps of
+/// 2 sweeps): 6.4 ms, penetration 0.37 mm (0.55 mm with the former 4 substeps and 1 mm).
+pub const CONTACT_PREDICTION_M: f32 = 0.0005;
+
+/// Largest drift of a contact pair for which rapier reuses its contact points, in metres:
+/// the contact prediction distance [`CONTACT_PREDICTION_M`] (a pair recycled over a longer
+/// drift could reach the wall without a predicted point).
+pub const CONTACT_RECYCLE_M: f32 = CONTACT_PREDICTION_M;
+
+/// Projected Gauss-Seidel sweeps per rapier substep (rapier's default: 1).
+///
+/// Why 2: at the default 1 ms substep (dt 2 ms, 2 substeps; was 4 substeps of 0.5 ms) one
+/// sweep leaves the locked joints of the chain short of convergence where a load is spread
+/// over every link: the gravity sag of a clamped 0.3 m shaft came out 3.7 % too deep (0.10 %
+/// at 0.5 ms; 1.9 % with 4x the rotary inertia) and the Task 3 insertion transmitted less push
+/// (progress 1.15 m instead of 1.18 m). Two sweeps: sag +0.78 %, progress 1.18 m, every static
+/// check within 0.8 % (`validate physics`). A second sweep costs less than a substep (no
+/// constraint update, no integration). Measured on the Task 3 closed loop (oracle depth, 20 s,
+/// 1 mm contact prediction, dt 4 ms with 4 substeps, the same 1 ms substep): physics per
+/// control step 6.3 ms with 2 sweeps against 8.4 ms for 6 substeps of one sweep (sag +0.38 %
+/// at 2x the inertia) and 5.7 ms for one sweep. (dt 4 ms itself was dropped: the adaptive
+/// visual servo oscillated for the first 10 s of Task 2, L_et 1348 mm against 375 mm over the
+/// first 0.10 m, whatever the solver settings; 2 ms with 2 substeps gave 387 mm.)
+pub const INTERNAL_PGS_ITERATIONS: usize = 2;
 
 /// Whether rapier clusters the per-triangle manifolds of a link-wall pair into at most 4
 /// points per contact plane before solving (the contact truth reads the solved clusters).
@@ -236,14 +268,16 @@ impl Rod {
         let ip = &mut world.integration_parameters;
         ip.dt = dt_s as f32;
         ip.num_solver_iterations = iterations.max(1);
+        ip.num_internal_pgs_iterations = INTERNAL_PGS_ITERATIONS;
         // Scale lengths to the scope (centimetres): allowed contact error 0.1 mm instead of 1 mm.
         ip.length_unit = 0.1;
-        ip.normalized_prediction_distance = 0.01; // 1 mm
+        ip.normalized_prediction_distance = CONTACT_PREDICTION_M / ip.length_unit;
         ip.contact_clustering = CONTACT_CLUSTERING;
-        // Recycle a contact pair's points only while it drifts less than 1 mm, the contact
+        // Recycle a contact pair's points only while it drifts less than the contact
         // prediction distance (rapier's default, 5 mm at this length unit, is most of the
-        // scope's clearance in the folds). Measured on the 1 m Task 3 insertion: 0.2 mm ->
-        // 0.64 ms a step, 1 mm -> 0.28 ms, same penetration (0.47 mm) and progress.
+        // scope's clearance in the folds). Measured on the 1 m Task 3 insertion with the former
+        // dt 2 ms and 1 mm prediction: 0.2 mm -> 0.64 ms a step, 1 mm -> 0.28 ms, same
+        // penetration (0.47 mm) and progress.
         ip.normalized_contact_recycle_distance = CONTACT_RECYCLE_M / ip.length_unit;
         // Stiff wall contacts: rapier's defaults (30 Hz / 60 Hz, mass-scaled) let a 10 g link
         // pushed with a few newtons sink by centimetres; 1 kHz keeps it below 0.1 mm.

@@ -252,6 +252,33 @@ impl FibreModel {
     /// drift). Noise is drawn from `rng` (pass the scenario's `"fbg"` stream). Non-finite strain
     /// at a grating makes its peaks invalid.
     pub fn sample(&mut self, stamp: Stamp, strain: &[RodStrain], temperature_delta_k: f64, rng: &mut SimRng) -> FbgSample {
+        let eps = self.core_strains(strain);
+        self.sample_strained(stamp, &eps, temperature_delta_k, rng)
+    }
+
+    /// The axial strain of every core at every grating for the rod's strain field `strain`
+    /// (grating-major: index `j * n_cores + c`), the noise-free part of [`FibreModel::sample`].
+    /// A strain field held over several samples (the interrogator faster than the physics)
+    /// needs it once: [`FibreModel::sample_strained`] then gives the same samples as `sample`.
+    pub fn core_strains(&self, strain: &[RodStrain]) -> Vec<f64> {
+        let nc = self.cal.n_cores();
+        let ng = self.cal.n_gratings();
+        let mut eps = Vec::with_capacity(nc * ng);
+        for j in 0..ng {
+            let s = self.cal.grating_s_m[j];
+            let st = strain_in(strain, s, self.field);
+            for core in &self.cal.cores {
+                let theta = core.angle_rad + self.spin_rad_per_m * s;
+                eps.push(core_strain(core.radius_m, theta, self.spin_rad_per_m, st.kappa, st.tau, st.axial));
+            }
+        }
+        eps
+    }
+
+    /// One interrogator sample at `stamp` from the core strains `eps` of
+    /// [`FibreModel::core_strains`] (a missing entry reads as an invalid peak), with the
+    /// temperature and noise of [`FibreModel::sample`].
+    pub fn sample_strained(&mut self, stamp: Stamp, eps: &[f64], temperature_delta_k: f64, rng: &mut SimRng) -> FbgSample {
         let nc = self.cal.n_cores();
         let ng = self.cal.n_gratings();
         let mut wavelength_nm = Vec::with_capacity(nc * ng);
@@ -260,16 +287,12 @@ impl FibreModel {
         let sigma_nm = self.cfg.noise_pm * 1e-3;
         let pe = self.cfg.photoelastic;
         for j in 0..ng {
-            let s = self.cal.grating_s_m[j];
-            let st = strain_in(strain, s, self.field);
             for c in 0..nc {
-                let core = &self.cal.cores[c];
                 let lambda0 = self.cal.base_wavelength_nm[j * nc + c];
                 // Draw the noise for every peak so dropped gratings do not shift the stream.
                 let noise = if sigma_nm > 0.0 { sigma_nm * rng.normal() } else { 0.0 };
-                let theta = core.angle_rad + self.spin_rad_per_m * s;
-                let eps = core_strain(core.radius_m, theta, self.spin_rad_per_m, st.kappa, st.tau, st.axial);
-                let w = lambda0 * (1.0 + (1.0 - pe) * eps + self.cfg.thermal_per_k * dt) + noise;
+                let e = eps.get(j * nc + c).copied().unwrap_or(f64::NAN);
+                let w = lambda0 * (1.0 + (1.0 - pe) * e + self.cfg.thermal_per_k * dt) + noise;
                 if self.dropped[j] || !w.is_finite() || !dt.is_finite() {
                     wavelength_nm.push(0.0);
                     valid.push(false);
