@@ -40,21 +40,27 @@ pub struct Chunk {
     pub levels: Vec<Level>,
 }
 
+/// A sphere holding every point `points()` yields: centred on their bounding box, radius to the
+/// farthest (m).
+pub fn bounding_sphere<I: Iterator<Item = [f64; 3]>>(points: impl Fn() -> I) -> ([f64; 3], f64) {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in points() {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
+    let r = points().map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()).fold(0.0, f64::max);
+    (c, r)
+}
+
 /// Splits the mesh into chunks of at most `per_chunk` consecutive triangles.
 pub fn chunks(vertices: &[[f64; 3]], triangles: &[[u32; 3]], per_chunk: usize) -> Vec<Chunk> {
     let per_chunk = per_chunk.max(1);
     let mut out = Vec::with_capacity(triangles.len().div_ceil(per_chunk));
     for (k, run) in triangles.chunks(per_chunk).enumerate() {
-        let pts = || run.iter().flatten().map(|&i| vertices[i as usize]);
-        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-        for p in pts() {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
-        let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
-        let r = pts().map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()).fold(0.0, f64::max);
+        let (c, r) = bounding_sphere(|| run.iter().flatten().map(|&i| vertices[i as usize]));
         let first = (k * per_chunk) as u32;
         out.push(Chunk { triangles: first..first + run.len() as u32, centre_m: c, radius_m: r, levels: Vec::new() });
     }

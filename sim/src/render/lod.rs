@@ -40,7 +40,7 @@ use std::ops::Range;
 
 use nalgebra::Point3;
 
-use super::cull::Chunk;
+use super::cull::{bounding_sphere, Chunk};
 
 /// Rows of quads per chunk (16 rings of 4 mm on the builtin phantoms: 64 mm of lumen).
 pub const ROWS_PER_CHUNK: usize = 16;
@@ -161,19 +161,8 @@ pub fn ring_chunks(vertices: &[[f64; 3]], normals: &[[f32; 3]], layout: &RingLay
     let mut r0 = 0;
     while r0 < rows {
         let r1 = (r0 + ROWS_PER_CHUNK).min(rows);
-        // Bounding sphere of the chunk's rings r0..=r1 (as cull::chunks computes it).
-        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-        for i in r0..=r1 {
-            for k in 0..nv {
-                let p = v(i, k);
-                for a in 0..3 {
-                    lo[a] = lo[a].min(p[a]);
-                    hi[a] = hi[a].max(p[a]);
-                }
-            }
-        }
-        let c = lerp(lo, hi, 0.5);
-        let radius = (r0..=r1).flat_map(|i| (0..nv).map(move |k| (i, k))).map(|(i, k)| dist(v(i, k), c)).fold(0.0, f64::max);
+        // Bounding sphere of the chunk's rings r0..=r1.
+        let (c, radius) = bounding_sphere(|| vertices[r0 * nv..(r1 + 1) * nv].iter().copied());
         let mut levels = Vec::new();
         for step in STEPS {
             if step > r1 - r0 {

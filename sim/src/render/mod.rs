@@ -342,6 +342,17 @@ const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_OUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const ZBUF_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
+/// The deepest pixel of a ray-depth image, m; infinite if any pixel has no surface.
+fn deepest_m(depth_m: &[f32]) -> f64 {
+    depth_m.iter().fold(0.0f32, |a, &d| if d.is_nan() { f32::INFINITY } else { a.max(d) }) as f64
+}
+
+/// The level-of-detail rule for `chunks` seen through `intrinsics`, if asked for (`on`) and if
+/// any chunk has coarser levels.
+fn lod_rule(chunks: &[cull::Chunk], intrinsics: &CameraIntrinsics, on: bool) -> Option<lod::LodRule> {
+    (on && chunks.iter().any(|c| !c.levels.is_empty())).then(|| lod::LodRule::new(intrinsics.fx.max(intrinsics.fy), lens::distortion(intrinsics)))
+}
+
 /// The headless camera renderer for one phantom.
 pub struct Renderer {
     device: wgpu::Device,
@@ -622,7 +633,7 @@ impl Renderer {
             last_drawn: 0,
             far_cull_m: FAR_M,
             redraws: 0,
-            lod: (camera.level_of_detail && chunks.iter().any(|c| !c.levels.is_empty())).then(|| lod::LodRule::new(intrinsics.fx.max(intrinsics.fy), k)),
+            lod: lod_rule(&chunks, &intrinsics, camera.level_of_detail),
             chunks,
             theta_clip,
             color_tex,
@@ -673,7 +684,7 @@ impl Renderer {
     /// phantoms only; the initial setting is [`CameraConfig::level_of_detail`]). Off, every
     /// frame is drawn from the exact mesh.
     pub fn set_level_of_detail(&mut self, on: bool) {
-        self.lod = if on { self.chunks.iter().any(|c| !c.levels.is_empty()).then(|| lod::LodRule::new(self.intrinsics.fx.max(self.intrinsics.fy), lens::distortion(&self.intrinsics))) } else { None };
+        self.lod = lod_rule(&self.chunks, &self.intrinsics, on);
     }
 
     /// Renders the view from `world_from_camera` (OpenCV camera axes: x right, y down, z
@@ -695,10 +706,10 @@ impl Renderer {
         // drawn again with nothing left out.
         let far = self.far_cull_m;
         let (mut rgb, mut depth_m) = self.draw_and_read(world_from_camera, far)?;
-        let mut deepest = depth_m.iter().fold(0.0f32, |a, &d| if d.is_nan() { f32::INFINITY } else { a.max(d) }) as f64;
+        let mut deepest = deepest_m(&depth_m);
         if far < FAR_M && !(deepest * DISTANCE_CULL_MARGIN + DISTANCE_CULL_SLACK_M <= far) {
             (rgb, depth_m) = self.draw_and_read(world_from_camera, FAR_M)?;
-            deepest = depth_m.iter().fold(0.0f32, |a, &d| if d.is_nan() { f32::INFINITY } else { a.max(d) }) as f64;
+            deepest = deepest_m(&depth_m);
             self.redraws += 1;
         }
         // The next frame's distance: room for the view to open up by half.
