@@ -38,7 +38,13 @@ pub const WALL_GROUP: Group = Group::GROUP_2;
 pub const CONTACT_HZ: f32 = 1000.0;
 
 /// Distance below which rapier generates (speculative) contact points between a link and a
-/// wall, in metres (0.5 mm; was 1 mm).
+/// wall, in metres (1 mm).
+///
+/// 0.5 mm was tried (below) and dropped: it made the shortened Task 1 of `tests/robot.rs` take a
+/// much shorter tip path in the twin run than through the drivers and the emulator (L_et 163 mm
+/// against 270-400 mm over three sessions, ratio 1.66-2.45 against the test's 1.5), where 1 mm
+/// gives 259 against 303 mm (1.17). Path length over 40 mm of insertion is sensitive to small
+/// differences in the contact dynamics; which setting is nearer a real scope was not settled.
 ///
 /// Every predicted point is a constraint solved in every sweep of every substep, so the
 /// distance sets much of the solver's cost; it must exceed what a link travels towards a wall
@@ -46,9 +52,9 @@ pub const CONTACT_HZ: f32 = 1000.0;
 /// steers). Measured on the Task 3 closed loop (oracle depth, 20 s, dt 4 ms, 4 substeps of 2
 /// sweeps, 4x rotary inertia): physics per control step 6.1 ms at 1 mm, 5.4 ms at 0.75 mm,
 /// 5.0 ms at 0.5 mm, with 0.48, 0.51 and 0.55 mm of penetration on the 1 m Task 3 insertion of
-/// `validate physics` (progress 1.18 m in all three). With the defaults (dt 2 ms, 2 substeps of
-/// 2 sweeps): 6.4 ms, penetration 0.37 mm (0.55 mm with the former 4 substeps and 1 mm).
-pub const CONTACT_PREDICTION_M: f32 = 0.0005;
+/// `validate physics` (progress 1.18 m in all three). With dt 2 ms, 2 substeps of 2 sweeps and
+/// 0.5 mm: 6.4 ms, penetration 0.37 mm (0.55 mm with the former 4 substeps and 1 mm).
+pub const CONTACT_PREDICTION_M: f32 = 0.001;
 
 /// Largest drift of a contact pair for which rapier reuses its contact points, in metres:
 /// the contact prediction distance [`CONTACT_PREDICTION_M`] (a pair recycled over a longer
