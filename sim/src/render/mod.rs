@@ -61,14 +61,15 @@
 //!
 //! With [`CameraConfig::level_of_detail`] (off by default), distant chunks of the builtin and
 //! generated phantoms (ring sweeps) are drawn from every 2nd to 16th ring within a
-//! quarter-pixel displacement bound ([`lod`]). Measured on the same 150-frame sets
-//! against the exact mesh: Task 1 and Task 2 frames differ by 0.024 and 0.014 grey levels on
-//! average, 0.075 and 0.042 % of pixels by more than 4 levels (silhouette pixels; at most 42);
-//! ray depth by 0.33 % and 0.21 % at the 99th percentile (single silhouette pixels up to 3.6 x,
-//! where the ray now meets the farther wall); the deepest-5 % region's IoU with the exact one
-//! is 0.998 on average (lowest 0.987). Task 3 and the unseen phantom are unchanged: their folds
-//! and bends leave no chunk coarsenable within the bound at the distances they are seen. Task 1
-//! draws 3 500 instead of 13 300 triangles a frame, 3.6 instead of 4.7 ms (one llvmpipe thread).
+//! quarter-pixel displacement bound and a 4-pixel edge limit ([`lod`]). Measured on the same
+//! 150-frame sets against the exact mesh: Task 1 and Task 2 frames differ by less than 0.001 grey
+//! levels on average (at most 4 and 6 levels at single pixels); ray depth is unchanged at the 99th
+//! percentile (single silhouette pixels up to 20 % and 1 %); the deepest-5 % region is the same.
+//! Task 1 draws 6 550 instead of 13 300 triangles a frame, 4.2 instead of 4.6 ms (one llvmpipe
+//! thread, loaded by one other job). Without the edge limit it drew 3 500 (3.6 ms), but long
+//! coarse triangles seen obliquely near the lens left holes (a `tests/render.rs` check found one).
+//! Task 3 and the unseen phantom are unchanged: their folds and bends leave no chunk coarsenable
+//! within the bound at the distances they are seen.
 //!
 //! # Outputs
 //!
