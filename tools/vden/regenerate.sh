@@ -35,12 +35,14 @@ BASE=${VDEN_BASE:-git}
 REV=${VDEN_BASE_REV:-73bbfb2}
 D=${VDEN_DATA:-tools/vden/data}
 mkdir -p "$D"
+# render_set OUT SCENARIO FRAMES SEED: a randomised `endotwin render` set, kept if already there.
+render_set() { [ -f "$1/summary.json" ] || "$EN" render "$2" --frames "$3" --seed "$4" --randomize --out "$1" >/dev/null; }
 train=()
 # Training: the three task phantoms, two seeds each, randomised lights/material/noise.
 for t in 1 2 3; do
   for seed in 101 102; do
     out="$D/train-task$t-s$seed"
-    [ -f "$out/summary.json" ] || "$EN" render "scenarios/task$t.toml" --frames "$N" --seed "$seed" --randomize --out "$out" >/dev/null
+    render_set "$out" "scenarios/task$t.toml" "$N" "$seed"
     train+=("$out")
   done
 done
@@ -48,11 +50,11 @@ done
 evals=()
 for t in 1 2 3; do
   out="$D/eval-task$t-s901"
-  [ -f "$out/summary.json" ] || "$EN" render "scenarios/task$t.toml" --frames 200 --seed 901 --randomize --out "$out" >/dev/null
+  render_set "$out" "scenarios/task$t.toml" 200 901
   evals+=("task$t=$out")
 done
 out="$D/eval-heldout-s902"
-[ -f "$out/summary.json" ] || "$EN" render tools/vden/heldout_phantom.toml --frames 200 --seed 902 --randomize --out "$out" >/dev/null
+render_set "$out" tools/vden/heldout_phantom.toml 200 902
 evals+=("heldout_phantom=$out")
 mkdir -p tools/vden/runs
 R=tools/vden/runs
@@ -83,7 +85,7 @@ cp tools/vden/runs/vden-small.eval.json assets/vden-small.eval.json
 calib=()
 for t in 1 2 3; do
   out="$D/calib-task$t-s101"
-  [ -f "$out/summary.json" ] || "$EN" render "scenarios/task$t.toml" --frames 100 --seed 101 --randomize --out "$out" >/dev/null
+  render_set "$out" "scenarios/task$t.toml" 100 101
   calib+=("$out")
 done
 "$PY" tools/vden/quantize.py --model assets/vden-small.onnx --out assets/vden-small-int8.onnx --calib "${calib[@]}" \
