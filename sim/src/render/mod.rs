@@ -3,7 +3,7 @@
 //! # Method
 //!
 //! An equidistant fisheye cannot be rasterised exactly with a linear projection. The renderer
-//! draws the phantom in **one pass**, projecting each *vertex* with the exact fisheye model
+//! draws the phantom in a **geometry pass**, projecting each *vertex* with the exact fisheye model
 //! (the same [`CameraIntrinsics`] the frame carries), and then makes the *depth exact per
 //! pixel*: the interpolated camera-frame position of a fragment is an affine combination of
 //! the triangle's vertices, so it lies on the triangle's plane and its screen derivatives
@@ -25,6 +25,9 @@
 //! 1 - cos(pi/128)); against parry ray casts on the same mesh, 0.004 mm on a folded bent tube
 //! and 0.02 mm with the lens 5 mm from the wall of a generator-like (48 x 4 mm) mesh.
 //!
+//! The geometry pass writes each pixel's ray distance and shading normal; a **shading pass**
+//! (one triangle over the image) then lights each pixel once from them (see "Deferred shading").
+//!
 //! # Cost
 //!
 //! On a 2-core software rasteriser the frame time is dominated by the number of triangles
@@ -32,6 +35,21 @@
 //! a 30 000-triangle tube renders at about 80 FPS at 256 x 256 including read-back on the
 //! shared build machine (fastest frames 9.5 ms), 4 times fewer triangles at about 170 FPS.
 //! Run `cargo bench -p endotwin-sim --bench render --profile dev` or [`bench_render`].
+//!
+//! # Deferred shading
+//!
+//! llvmpipe shades whole 2 x 2 quads (in 4 x 4 blocks) for every triangle that touches them, and
+//! near the lens and along the folds most triangles cover a few pixels, so shading at rasterisation
+//! ran the procedural mucosa texture (five value-noise octaves, 40 hashes), the lights and the
+//! sensor noise several times per pixel. The geometry pass now computes only what needs the
+//! triangle (the plane intersection with the pixel's ray, which uses the screen derivatives, the
+//! wrap-around test and the oriented shading normal) and stores the ray distance and the normal as
+//! the bits of their f32 values (`R32Uint`, `Rgba32Uint`: the GL backend cannot render to f32
+//! targets); the shading pass recomputes the pixel's ray with the same function and lights it with
+//! the same code. Measured on 150 randomised frames of each task phantom (`endotwin render
+//! --randomize --seed 5`): images and depths **byte-identical** to the single-pass renderer's;
+//! 128 x 128 Task 3 frames take 3.4 instead of 4.7 ms on one llvmpipe thread (the same minute,
+//! loaded by other builds). A shader that writes only depth takes 1.4 ms: the rest is shading.
 //!
 //! # Back-face culling
 //!
@@ -342,6 +360,9 @@ const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 /// Ray depth as the bits of an f32 in an R32Uint target (R32Float is not renderable on GLES).
 const DEPTH_OUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const ZBUF_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+/// The geometry pass's shading normal (camera frame; bits of the f32 components, w unused:
+/// integer because the GL backend cannot render to 32-bit float targets).
+const NORMAL_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Uint;
 
 /// The deepest pixel of a ray-depth image, m; infinite if any pixel has no surface.
 fn deepest_m(depth_m: &[f32]) -> f64 {
@@ -358,8 +379,13 @@ fn lod_rule(chunks: &[cull::Chunk], intrinsics: &CameraIntrinsics, on: bool) -> 
 pub struct Renderer {
     device: wgpu::Device,
     queue: wgpu::Queue,
+    /// The geometry pass: ray depth and shading normal per pixel.
     pipeline: wgpu::RenderPipeline,
+    /// The shading pass: one full-image triangle that lights each pixel once.
+    shade_pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
+    /// The geometry pass's outputs as the shading pass's inputs.
+    gbuffer_bind_group: wgpu::BindGroup,
     uniform_buf: wgpu::Buffer,
     vertex_buf: wgpu::Buffer,
     index_buf: wgpu::Buffer,
@@ -380,6 +406,7 @@ pub struct Renderer {
     color_view: wgpu::TextureView,
     depth_view: wgpu::TextureView,
     zbuf_view: wgpu::TextureView,
+    normal_view: wgpu::TextureView,
     readback: wgpu::Buffer,
     color_row_bytes: u32,
     depth_offset: u64,
@@ -558,9 +585,27 @@ impl Renderer {
             layout: &bgl,
             entries: &[wgpu::BindGroupEntry { binding: 0, resource: uniform_buf.as_entire_binding() }],
         });
-        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("camera layout"), bind_group_layouts: &[Some(&bgl)], immediate_size: 0 });
+        let gbl = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("camera gbuffer bgl"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture { sample_type: wgpu::TextureSampleType::Uint, view_dimension: wgpu::TextureViewDimension::D2, multisampled: false },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture { sample_type: wgpu::TextureSampleType::Uint, view_dimension: wgpu::TextureViewDimension::D2, multisampled: false },
+                    count: None,
+                },
+            ],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("camera geometry layout"), bind_group_layouts: &[Some(&bgl)], immediate_size: 0 });
+        let shade_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor { label: Some("camera shading layout"), bind_group_layouts: &[Some(&bgl), Some(&gbl)], immediate_size: 0 });
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("camera pipeline"),
+            label: Some("camera geometry pipeline"),
             layout: Some(&layout),
             vertex: wgpu::VertexState {
                 module: &shader,
@@ -591,12 +636,28 @@ impl Renderer {
             multisample: Default::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &shader,
-                entry_point: Some("fs_main"),
+                entry_point: Some("fs_geometry"),
                 compilation_options: Default::default(),
                 targets: &[
-                    Some(wgpu::ColorTargetState { format: COLOR_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL }),
                     Some(wgpu::ColorTargetState { format: DEPTH_OUT_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL }),
+                    Some(wgpu::ColorTargetState { format: NORMAL_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL }),
                 ],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let shade_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("camera shading pipeline"),
+            layout: Some(&shade_layout),
+            vertex: wgpu::VertexState { module: &shader, entry_point: Some("vs_fullscreen"), compilation_options: Default::default(), buffers: &[] },
+            primitive: wgpu::PrimitiveState { topology: wgpu::PrimitiveTopology::TriangleList, cull_mode: None, ..Default::default() },
+            depth_stencil: None,
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some("fs_shade"),
+                compilation_options: Default::default(),
+                targets: &[Some(wgpu::ColorTargetState { format: COLOR_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL })],
             }),
             multiview_mask: None,
             cache: None,
@@ -608,7 +669,18 @@ impl Renderer {
         };
         let out_usage = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
         let color_tex = tex("camera colour", COLOR_FORMAT, out_usage);
-        let depth_tex = tex("camera ray depth", DEPTH_OUT_FORMAT, out_usage);
+        let depth_tex = tex("camera ray depth", DEPTH_OUT_FORMAT, out_usage | wgpu::TextureUsages::TEXTURE_BINDING);
+        let normal_tex = tex("camera shading normal", NORMAL_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING);
+        let depth_view = depth_tex.create_view(&Default::default());
+        let normal_view = normal_tex.create_view(&Default::default());
+        let gbuffer_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("camera gbuffer bg"),
+            layout: &gbl,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&depth_view) },
+                wgpu::BindGroupEntry { binding: 1, resource: wgpu::BindingResource::TextureView(&normal_view) },
+            ],
+        });
         let zbuf = tex("camera z-buffer", ZBUF_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT);
         let row = align_up(camera.width * 4, wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
         let plane = row as u64 * camera.height as u64;
@@ -621,12 +693,15 @@ impl Renderer {
         });
         let r = Renderer {
             color_view: color_tex.create_view(&Default::default()),
-            depth_view: depth_tex.create_view(&Default::default()),
+            depth_view,
+            normal_view,
             zbuf_view: zbuf.create_view(&Default::default()),
             device,
             queue,
             pipeline,
+            shade_pipeline,
             bind_group,
+            gbuffer_bind_group,
             uniform_buf,
             vertex_buf,
             index_buf,
@@ -729,11 +804,11 @@ impl Renderer {
     fn draw_and_read(&mut self, world_from_camera: &Isometry3<f64>, far_m: f64) -> Result<(Vec<u8>, Vec<f32>), RenderError> {
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera frame") });
         {
-            // Colour clears to black; depth clears to the bits of 0.0 (no surface).
+            // Geometry: ray depth clears to the bits of 0.0 (no surface), the normal to zero.
             let clear = |view| Some(wgpu::RenderPassColorAttachment { view, depth_slice: None, resolve_target: None, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store } });
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("camera pass"),
-                color_attachments: &[clear(&self.color_view), clear(&self.depth_view)],
+                label: Some("camera geometry pass"),
+                color_attachments: &[clear(&self.depth_view), clear(&self.normal_view)],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &self.zbuf_view,
                     depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
@@ -753,6 +828,27 @@ impl Renderer {
                 self.last_drawn += r.len();
                 pass.draw_indexed(3 * r.start..3 * r.end, 0, 0..1);
             }
+        }
+        {
+            // Shading: each pixel once, from the geometry pass's depth and normal (black where
+            // no surface).
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("camera shading pass"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &self.color_view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.shade_pipeline);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.set_bind_group(1, &self.gbuffer_bind_group, &[]);
+            pass.draw(0..3, 0..1);
         }
         let (w, h) = (self.intrinsics.width, self.intrinsics.height);
         let size = wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 };

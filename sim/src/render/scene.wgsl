@@ -1,5 +1,6 @@
-// endotwin camera renderer: one pass, per-vertex equidistant-fisheye projection with exact
-// per-pixel ray distance (see mod.rs for the method and its limits).
+// endotwin camera renderer, deferred in two passes (see mod.rs for the method and its limits):
+// a geometry pass with per-vertex equidistant-fisheye projection that finds each pixel's exact
+// ray distance and shading normal, then a shading pass that lights each pixel once.
 //
 // Camera frame: OpenCV (x right, y down, z forward). Pixel (u, v): origin top-left.
 
@@ -18,6 +19,10 @@ struct Uniforms {
 };
 
 @group(0) @binding(0) var<uniform> u: Uniforms;
+
+// The geometry pass's outputs, read by the shading pass.
+@group(1) @binding(0) var g_depth: texture_2d<u32>;
+@group(1) @binding(1) var g_normal: texture_2d<u32>; // bits of the f32 components
 
 struct VsIn {
     @location(0) pos: vec3<f32>,
@@ -126,13 +131,15 @@ fn mucosa_albedo(pw: vec3<f32>) -> vec3<f32> {
     return col;
 }
 
-struct FsOut {
-    @location(0) color: vec4<f32>,
-    @location(1) depth: u32, // bits of the f32 ray distance (R32Uint target)
+// Geometry pass: the ray distance (bits of the f32, R32Uint target) and the unit shading
+// normal facing the viewer (camera frame).
+struct GeomOut {
+    @location(0) depth: u32,
+    @location(1) normal: vec4<u32>, // bits of the f32 components (Rgba32Uint target)
 };
 
 @fragment
-fn fs_main(in: VsOut) -> FsOut {
+fn fs_geometry(in: VsOut) -> GeomOut {
     let P = in.p_cam;
     // The interpolated point lies on the triangle's plane: its screen derivatives span it.
     let g = cross(dpdxFine(P), dpdyFine(P));
@@ -168,6 +175,30 @@ fn fs_main(in: VsOut) -> FsOut {
     if (dot(n, ng) < 0.0) {
         n = -n;
     }
+    var out: GeomOut;
+    out.depth = bitcast<u32>(t);
+    out.normal = vec4<u32>(bitcast<vec3<u32>>(n), 0u);
+    return out;
+}
+
+// Shading pass: one triangle covering the image.
+@vertex
+fn vs_fullscreen(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
+    let xy = vec2<f32>(f32((i << 1u) & 2u), f32(i & 2u));
+    return vec4<f32>(2.0 * xy - 1.0, 0.0, 1.0);
+}
+
+@fragment
+fn fs_shade(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
+    let pix = vec2<u32>(frag.xy);
+    let t_bits = textureLoad(g_depth, pix, 0).x;
+    if (t_bits == 0u) {
+        return vec4<f32>(0.0, 0.0, 0.0, 1.0); // no surface
+    }
+    let t = bitcast<f32>(t_bits);
+    let n = bitcast<vec3<f32>>(textureLoad(g_normal, pix, 0).xyz);
+    let d = pixel_ray(frag.xy);
+    let X = t * d;
     var albedo = u.albedo.xyz;
     if (u.material.x > 0.5) {
         albedo = mucosa_albedo((u.world_from_cam * vec4<f32>(X, 1.0)).xyz);
@@ -190,13 +221,12 @@ fn fs_main(in: VsOut) -> FsOut {
     }
     var c = albedo * diffuse + vec3<f32>(u.light_a.z * spec);
     // Vignetting (radial, in the image).
-    let rho = length(in.clip.xy - u.lens.zw) / u.light_b.z;
+    let rho = length(frag.xy - u.lens.zw) / u.light_b.z;
     c = c * max(1.0 - u.light_b.x * rho * rho, 0.0);
     // Display gamma.
     c = pow(clamp(c, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0 / 2.2));
     // Seeded sensor noise: Gaussian per channel from a per-pixel hash of the frame's seed.
     if (u.light_b.y > 0.0) {
-        let pix = vec2<u32>(in.clip.xy);
         let h1 = pcg3d(vec3<u32>(pix.x, pix.y, u.noise_seed.x));
         let h2 = pcg3d(vec3<u32>(pix.x ^ u.noise_seed.y, pix.y, h1.z));
         let u1 = (f32(h1.x >> 8u) + 1.0) * (1.0 / 16777216.0);
@@ -208,8 +238,5 @@ fn fs_main(in: VsOut) -> FsOut {
         let gz = vec3<f32>(r1 * cos(6.2831853 * u2), r1 * sin(6.2831853 * u2), r2 * cos(6.2831853 * u4));
         c = clamp(c + u.light_b.y * gz, vec3<f32>(0.0), vec3<f32>(1.0));
     }
-    var out: FsOut;
-    out.color = vec4<f32>(c, 1.0);
-    out.depth = bitcast<u32>(t);
-    return out;
+    return vec4<f32>(c, 1.0);
 }
