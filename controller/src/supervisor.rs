@@ -302,6 +302,8 @@ struct State {
     halted: Option<String>,
     detections: Vec<Detection>,
     t_ns: u64,
+    /// Scratch space of the FBG checks' medians (no allocation per sample).
+    fbg_keys: Vec<i64>,
 }
 
 /// The safety supervisor (see the module documentation).
@@ -324,14 +326,32 @@ fn frame_hash(f: &CameraFrame) -> u64 {
     h
 }
 
-/// The upper median (element `len / 2` in `total_cmp` order), found by selection in O(n)
-/// (sorting every FBG sample's channels was a third of the navigator's step).
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
+/// The upper median (element `len / 2` in `total_cmp` order) of `values`, found by selection
+/// in O(n) (sorting every FBG sample's channels was a third of the navigator's step). The
+/// selection runs on the values' `total_cmp` keys (integers in the same order), so the
+/// element found is the one `select_nth_unstable_by(.., f64::total_cmp)` finds, at a fraction
+/// of the cost; `keys` is scratch space (no allocation per sample).
+fn median(values: impl Iterator<Item = f64>, keys: &mut Vec<i64>) -> Option<f64> {
+    keys.clear();
+    for v in values {
+        keys.push(total_cmp_key(v));
+    }
+    if keys.is_empty() {
         return None;
     }
-    let mid = v.len() / 2;
-    Some(*v.select_nth_unstable_by(mid, f64::total_cmp).1)
+    let mid = keys.len() / 2;
+    Some(key_to_f64(*keys.select_nth_unstable(mid).1))
+}
+
+/// The integer whose order is `f64::total_cmp`'s (the transformation `total_cmp` applies).
+fn total_cmp_key(x: f64) -> i64 {
+    let b = x.to_bits() as i64;
+    b ^ ((((b >> 63) as u64) >> 1) as i64)
+}
+
+/// The inverse of [`total_cmp_key`] (the transformation is an involution).
+fn key_to_f64(k: i64) -> f64 {
+    f64::from_bits((k ^ ((((k >> 63) as u64) >> 1) as i64)) as u64)
 }
 
 impl Supervisor {
@@ -519,20 +539,30 @@ impl Supervisor {
         let t = s.stamp.t_ns;
         // The jump test compares with the sample just before (accepted or not), so a burst is
         // rejected throughout and the first clean pair after it is accepted again.
-        let prev = self.state.fbg_ref.replace((t, s.wavelength_nm.clone(), s.valid.clone()));
-        self.state.fbg_last_ns = Some(t);
-        if let Some((t_ref, w_ref, v_ref)) = prev {
-            let gap_s = t.saturating_sub(t_ref) as f64 * 1e-9;
-            let d: Vec<f64> = (0..n).filter(|&i| s.valid[i] && v_ref[i]).map(|i| (s.wavelength_nm[i] - w_ref[i]).abs() * 1e3).collect();
-            if median(d).is_some_and(|m| m > self.params.fbg_jump_pm + self.params.fbg_jump_rate_pm_s * gap_s) {
-                self.detect(Detection::FbgNoiseBurst);
-                return None;
+        let keys = &mut self.state.fbg_keys;
+        keys.reserve(n);
+        let mut jump = false;
+        match self.state.fbg_ref.as_mut() {
+            Some((t_ref, w_ref, v_ref)) => {
+                let gap_s = t.saturating_sub(*t_ref) as f64 * 1e-9;
+                let d = s.wavelength_nm.iter().zip(&s.valid).zip(w_ref.iter().zip(v_ref.iter())).filter(|((_, v), (_, vr))| **v && **vr).map(|((w, _), (wr, _))| (w - wr).abs() * 1e3);
+                jump = median(d, keys).is_some_and(|m| m > self.params.fbg_jump_pm + self.params.fbg_jump_rate_pm_s * gap_s);
+                // This sample becomes the reference (its buffers reused).
+                *t_ref = t;
+                w_ref.clone_from(&s.wavelength_nm);
+                v_ref.clone_from(&s.valid);
             }
+            None => self.state.fbg_ref = Some((t, s.wavelength_nm.clone(), s.valid.clone())),
+        }
+        self.state.fbg_last_ns = Some(t);
+        if jump {
+            self.detect(Detection::FbgNoiseBurst);
+            return None;
         }
         match &self.state.fbg_first {
             Some(first) => {
-                let d: Vec<f64> = (0..n).filter(|&i| s.valid[i] && first[i].is_finite()).map(|i| (s.wavelength_nm[i] - first[i]) * 1e3).collect();
-                if median(d).is_some_and(|m| m.abs() > self.params.fbg_drift_pm) {
+                let d = s.wavelength_nm.iter().zip(&s.valid).zip(first.iter()).filter(|((_, v), f)| **v && f.is_finite()).map(|((w, _), f)| (w - f) * 1e3);
+                if median(d, &mut self.state.fbg_keys).is_some_and(|m| m.abs() > self.params.fbg_drift_pm) {
                     self.detect(Detection::FbgDrift);
                 }
             }
@@ -802,6 +832,33 @@ mod tests {
         let k = halted.expect("the insertion axis never moved: stall");
         assert!((15..=20).contains(&k), "halted at step {k}");
         assert!(s.halted().unwrap().contains("q3 stalled"));
+    }
+
+    #[test]
+    fn median_selects_the_total_cmp_upper_median() {
+        let mut keys = Vec::new();
+        assert_eq!(median(std::iter::empty(), &mut keys), None);
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for len in 1..60 {
+            let v: Vec<f64> = (0..len)
+                .map(|i| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    match i % 11 {
+                        0 => -0.0,
+                        1 => 0.0,
+                        2 => f64::NAN,
+                        3 => -f64::INFINITY,
+                        4 => (x % 7) as f64,
+                        _ => (x >> 11) as f64 / (1u64 << 40) as f64 - 2000.0,
+                    }
+                })
+                .collect();
+            let mut sorted = v.clone();
+            sorted.sort_by(f64::total_cmp);
+            assert_eq!(median(v.iter().copied(), &mut keys).map(f64::to_bits), Some(sorted[len / 2].to_bits()), "{v:?}");
+        }
     }
 
     #[test]
