@@ -110,7 +110,10 @@ impl Default for GratingFilter {
     }
 }
 
-/// The transition matrix over `dt` seconds.
+/// The transition matrix over `dt` seconds (identity but `F[(2, 3)] = dt`). The filter applies
+/// it through [`GratingFilter::predict`], which writes out the products with this structure
+/// (a test checks the two agree bit for bit).
+#[cfg(test)]
 fn transition(dt: f64) -> Matrix4<f64> {
     let mut f = Matrix4::identity();
     f[(2, 3)] = dt;
@@ -130,6 +133,57 @@ pub fn process_covariance(q: &ProcessNoise, dt: f64) -> Matrix4<f64> {
     m
 }
 
+/// The Joseph-form covariance update `(I - K H) P (I - K H)' + K R K'` for the measurement
+/// matrix `H = [I_M 0]` (the first `M` states measured), given `krk = K R K'`.
+///
+/// `I - K H` is the identity less `K` in its first `M` columns, so its last `4 - M` columns
+/// are those of the identity: the products below are the dense 4 x 4 products' sums of the
+/// same products in the same order, less the terms that multiply a structural zero (which
+/// add a signed zero) and with the structural ones' products written as the factor itself.
+fn joseph<const M: usize>(p: &Matrix4<f64>, k: &nalgebra::SMatrix<f64, 4, M>, krk: &Matrix4<f64>) -> Matrix4<f64> {
+    // L = I - K H, written out: L[i][c] = delta_ic - K[i][c] for c < M, delta_ic beyond.
+    let mut lm = [[0.0f64; M]; 4];
+    for (i, row) in lm.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = if i == c { 1.0 } else { 0.0 } - k[(i, c)];
+        }
+    }
+    let l = |i: usize, c: usize| lm[i][c];
+    // A = L P: row i sums over c < M, plus P[i][j] itself for the identity row part (i >= M).
+    let mut a = Matrix4::<f64>::zeros();
+    for j in 0..4 {
+        for i in 0..4 {
+            let mut acc = l(i, 0) * p[(0, j)];
+            for c in 1..M {
+                acc += l(i, c) * p[(c, j)];
+            }
+            for c in M..4 {
+                if c == i {
+                    acc += p[(c, j)];
+                }
+            }
+            a[(i, j)] = acc;
+        }
+    }
+    // B = A L' (B[i][j] = sum_c A[i][c] L[j][c]), then + K R K'.
+    let mut out = Matrix4::<f64>::zeros();
+    for j in 0..4 {
+        for i in 0..4 {
+            let mut acc = a[(i, 0)] * l(j, 0);
+            for c in 1..M {
+                acc += a[(i, c)] * l(j, c);
+            }
+            for c in M..4 {
+                if c == j {
+                    acc += a[(i, c)];
+                }
+            }
+            out[(i, j)] = acc + krk[(i, j)];
+        }
+    }
+    out
+}
+
 impl GratingFilter {
     /// The current `[kappa1, kappa2, tau]`.
     pub fn fields(&self) -> Vector3<f64> {
@@ -142,11 +196,22 @@ impl GratingFilter {
     }
 
     /// Time update: `x = F x`, `P = F P F' + Q`.
+    ///
+    /// `F` is the identity but `F[(2, 3)] = dt`, so `F P` changes only row 2
+    /// (`P[2][j] + dt P[3][j]`) and `(F P) F'` only column 2: the same sums of the same
+    /// products, in the same order, as the dense 4 x 4 products, less the terms that are
+    /// products with the structural zeros (which add a signed zero).
     pub fn predict(&mut self, dt: f64, q: &ProcessNoise) {
         if self.initialised {
-            let f = transition(dt);
-            self.x = f * self.x;
-            self.p = f * self.p * f.transpose() + process_covariance(q, dt);
+            self.x[2] += dt * self.x[3];
+            let p = &mut self.p;
+            for j in 0..4 {
+                p[(2, j)] += dt * p[(3, j)];
+            }
+            for i in 0..4 {
+                p[(i, 2)] += dt * p[(i, 3)];
+            }
+            self.p += process_covariance(q, dt);
         }
     }
 
@@ -195,11 +260,8 @@ impl GratingFilter {
                     let pht = self.p.fixed_view::<4, 3>(0, 0).into_owned();
                     let k = pht * s_inv;
                     self.x += k * nu;
-                    let mut h = nalgebra::Matrix3x4::zeros();
-                    h.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
-                    let i_kh = Matrix4::identity() - k * h;
                     // Joseph form keeps P symmetric and positive.
-                    self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
+                    self.p = joseph(&self.p, &k, &(k * r * k.transpose()));
                     true
                 }
             }
@@ -213,11 +275,7 @@ impl GratingFilter {
                     let pht = self.p.fixed_view::<4, 2>(0, 0).into_owned();
                     let k = pht * s_inv;
                     self.x += k * nu;
-                    let mut h = nalgebra::Matrix2x4::zeros();
-                    h[(0, 0)] = 1.0;
-                    h[(1, 1)] = 1.0;
-                    let i_kh = Matrix4::identity() - k * h;
-                    self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
+                    self.p = joseph(&self.p, &k, &(k * r * k.transpose()));
                     true
                 }
             }
@@ -277,6 +335,46 @@ mod tests {
         let tau = f.x[2];
         f.update(&GratingMeasurement::Curvature { z: Vector2::new(new.x, new.y), r: Matrix2::identity() }, &gates, 3);
         assert!((f.x[2] - tau).abs() < 1e-9);
+    }
+
+    /// The structured products of `predict` and `joseph` give the dense products' bits.
+    #[test]
+    fn structured_products_match_the_dense_ones_bitwise() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let q = ProcessNoise { kappa: 5.0, tau: 0.05, tau_accel: 1.0 };
+        let bits = |m: &Matrix4<f64>| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for _ in 0..500 {
+            let a = Matrix4::from_fn(|_, _| next());
+            let p = a * a.transpose() + Matrix4::identity() * 1e-3;
+            let x = Vector4::from_fn(|_, _| next());
+            let dt = 0.001 + 0.01 * next().abs();
+            let mut f = GratingFilter { x, p, initialised: true, rejections: 0 };
+            f.predict(dt, &q);
+            let t = transition(dt);
+            assert_eq!(bits(&f.p), bits(&(t * p * t.transpose() + process_covariance(&q, dt))));
+            assert_eq!(f.x.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), (t * x).iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+            let r3 = Matrix3::from_fn(|_, _| next());
+            let k3 = nalgebra::Matrix4x3::from_fn(|_, _| next());
+            let mut h3 = nalgebra::Matrix3x4::zeros();
+            h3.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+            let l3 = Matrix4::identity() - k3 * h3;
+            let krk3 = k3 * r3 * k3.transpose();
+            assert_eq!(bits(&joseph(&p, &k3, &krk3)), bits(&(l3 * p * l3.transpose() + krk3)));
+            let r2 = Matrix2::from_fn(|_, _| next());
+            let k2 = nalgebra::Matrix4x2::from_fn(|_, _| next());
+            let mut h2 = nalgebra::Matrix2x4::zeros();
+            h2[(0, 0)] = 1.0;
+            h2[(1, 1)] = 1.0;
+            let l2 = Matrix4::identity() - k2 * h2;
+            let krk2 = k2 * r2 * k2.transpose();
+            assert_eq!(bits(&joseph(&p, &k2, &krk2)), bits(&(l2 * p * l2.transpose() + krk2)));
+        }
     }
 
     #[test]
