@@ -86,11 +86,12 @@ impl RbfBasis {
         let inv = 1.0 / (2.0 * self.sigma * self.sigma);
         // Subtract the smallest squared distance before exponentiating so that far inputs do
         // not underflow every activation to 0 (the normalised result is unchanged).
-        let d2: Vec<f64> = self.centres.iter().map(|c| (z[0] - c[0]).powi(2) + (z[1] - c[1]).powi(2)).collect();
-        let dmin = d2.iter().cloned().fold(f64::INFINITY, f64::min);
+        // (The squared distances are computed twice rather than stored: no allocation.)
+        let d2 = |c: &[f64; 2]| (z[0] - c[0]).powi(2) + (z[1] - c[1]).powi(2);
+        let dmin = self.centres.iter().map(d2).fold(f64::INFINITY, f64::min);
         let mut sum = 0.0;
-        for (o, d) in out.iter_mut().zip(d2.iter()) {
-            *o = (-(d - dmin) * inv).exp();
+        for (o, c) in out.iter_mut().zip(&self.centres) {
+            *o = (-(d2(c) - dmin) * inv).exp();
             sum += *o;
         }
         let sum = if sum > 0.0 { sum } else { 1.0 };

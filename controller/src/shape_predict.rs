@@ -143,7 +143,7 @@ impl FollowSizes {
 /// Shifts a tip-indexed profile by an insertion of `shift_m` (follow-the-leader, eq.
 /// fbgCons2): cell n takes the value at cell position n - shift / ds (linear interpolation;
 /// positions before the tip take the tip's value).
-fn shifted_value(src: &dyn Fn(usize) -> [f64; 3], n: usize, shift_cells: f64, len: usize) -> ([f64; 3], usize, f64) {
+fn shifted_value(src: impl Fn(usize) -> [f64; 3], n: usize, shift_cells: f64, len: usize) -> ([f64; 3], usize, f64) {
     let f = n as f64 - shift_cells;
     if f <= 0.0 {
         return (src(0), 0, 0.0);
