@@ -343,6 +343,30 @@ fn median(values: impl Iterator<Item = f64>, keys: &mut Vec<i64>) -> Option<f64>
     Some(key_to_f64(*keys.select_nth_unstable(mid).1))
 }
 
+/// Whether the upper median of `values` ([`median`]) satisfies `m > above` (`outside = false`)
+/// or `|m| > above` (`outside = true`); false for no values.
+///
+/// Decided by counting rather than selecting: the element at index `len / 2` in sorted order
+/// exceeds `x` exactly when at most `len / 2` elements are `<= x`, and lies below `-x` exactly
+/// when more than `len / 2` elements are `< -x`. This holds in the IEEE order of non-NaN values
+/// (a total preorder, with -0 == +0, which `total_cmp` refines), so it is the same answer as
+/// comparing [`median`]'s element; with a NaN among the values or the threshold, it falls back
+/// to the selection (`keys` is its scratch space).
+fn median_exceeds(values: impl Iterator<Item = f64> + Clone, above: f64, outside: bool, keys: &mut Vec<i64>) -> bool {
+    let (mut len, mut le, mut below, mut nan) = (0usize, 0usize, 0usize, above.is_nan());
+    for v in values.clone() {
+        len += 1;
+        le += (v <= above) as usize;
+        below += (v < -above) as usize;
+        nan |= v.is_nan();
+    }
+    if nan {
+        return median(values, keys).is_some_and(|m| if outside { m.abs() > above } else { m > above });
+    }
+    let mid = len / 2;
+    len > 0 && (le <= mid || (outside && below > mid))
+}
+
 /// The integer whose order is `f64::total_cmp`'s (the transformation `total_cmp` applies).
 fn total_cmp_key(x: f64) -> i64 {
     let b = x.to_bits() as i64;
@@ -540,13 +564,12 @@ impl Supervisor {
         // The jump test compares with the sample just before (accepted or not), so a burst is
         // rejected throughout and the first clean pair after it is accepted again.
         let keys = &mut self.state.fbg_keys;
-        keys.reserve(n);
         let mut jump = false;
         match self.state.fbg_ref.as_mut() {
             Some((t_ref, w_ref, v_ref)) => {
                 let gap_s = t.saturating_sub(*t_ref) as f64 * 1e-9;
                 let d = s.wavelength_nm.iter().zip(&s.valid).zip(w_ref.iter().zip(v_ref.iter())).filter(|((_, v), (_, vr))| **v && **vr).map(|((w, _), (wr, _))| (w - wr).abs() * 1e3);
-                jump = median(d, keys).is_some_and(|m| m > self.params.fbg_jump_pm + self.params.fbg_jump_rate_pm_s * gap_s);
+                jump = median_exceeds(d, self.params.fbg_jump_pm + self.params.fbg_jump_rate_pm_s * gap_s, false, keys);
                 // This sample becomes the reference (its buffers reused).
                 *t_ref = t;
                 w_ref.clone_from(&s.wavelength_nm);
@@ -562,7 +585,7 @@ impl Supervisor {
         match &self.state.fbg_first {
             Some(first) => {
                 let d = s.wavelength_nm.iter().zip(&s.valid).zip(first.iter()).filter(|((_, v), f)| **v && f.is_finite()).map(|((w, _), f)| (w - f) * 1e3);
-                if median(d, &mut self.state.fbg_keys).is_some_and(|m| m.abs() > self.params.fbg_drift_pm) {
+                if median_exceeds(d, self.params.fbg_drift_pm, true, &mut self.state.fbg_keys) {
                     self.detect(Detection::FbgDrift);
                 }
             }
@@ -835,9 +858,10 @@ mod tests {
     }
 
     #[test]
-    fn median_selects_the_total_cmp_upper_median() {
+    fn median_selects_the_total_cmp_upper_median_and_its_tests_count_exactly() {
         let mut keys = Vec::new();
         assert_eq!(median(std::iter::empty(), &mut keys), None);
+        assert!(!median_exceeds(std::iter::empty(), -1.0, true, &mut keys));
         let mut x = 0x2545_f491_4f6c_dd1du64;
         for len in 1..60 {
             let v: Vec<f64> = (0..len)
@@ -858,6 +882,20 @@ mod tests {
             let mut sorted = v.clone();
             sorted.sort_by(f64::total_cmp);
             assert_eq!(median(v.iter().copied(), &mut keys).map(f64::to_bits), Some(sorted[len / 2].to_bits()), "{v:?}");
+            // The counting test agrees with comparing the selected element, for thresholds at
+            // and around the values (NaN included: the fallback).
+            let m = sorted[len / 2];
+            for &t in v.iter().chain(&[0.0, -0.0, 1e-9, 3.0, 2000.5, f64::INFINITY, f64::NAN]) {
+                for t in [t, t.abs(), -t, t + 1e-6] {
+                    assert_eq!(median_exceeds(v.iter().copied(), t, false, &mut keys), m > t, "{v:?} > {t}");
+                    assert_eq!(median_exceeds(v.iter().copied(), t, true, &mut keys), m.abs() > t, "|{v:?}| > {t}");
+                    let finite: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+                    if let Some(mf) = median(finite.iter().copied(), &mut keys) {
+                        assert_eq!(median_exceeds(finite.iter().copied(), t, false, &mut keys), mf > t, "{finite:?} > {t}");
+                        assert_eq!(median_exceeds(finite.iter().copied(), t, true, &mut keys), mf.abs() > t, "|{finite:?}| > {t}");
+                    }
+                }
+            }
         }
     }
 
