@@ -4,7 +4,9 @@
 //! 30 Hz on a synthetic plant: each step solves the MPC warm-started from the previous
 //! solution shifted by one stage, and applies its first speed. Reported: wall time per step
 //! (all QPs of the step), interior-point iterations and QPs per step, for the visual MPC
-//! (lambda = 0) and the combined MPC (planning, with the shape term).
+//! (lambda = 0) and the combined MPC (planning, with the shape term). As in the navigator, the
+//! clarabel solver is kept between steps (`mpc::MpcWorkspace`); `BENCH_REUSE=0` builds a new
+//! one for every QP.
 
 use std::time::Instant;
 
@@ -60,6 +62,8 @@ fn run(planning: bool, steps: usize) -> serde_json::Value {
     let mut qps = 0u64;
     let mut failures = 0;
     let mut u_prev = [0.0; 3];
+    let reuse = env("BENCH_REUSE").map(|v| v != "0").unwrap_or(true);
+    let mut ws = if reuse { mpc::MpcWorkspace::default() } else { mpc::MpcWorkspace::fresh() };
     for _ in 0..steps {
         let sa = sp.profile.active_vec();
         let p = MpcProblem {
@@ -75,7 +79,7 @@ fn run(planning: bool, steps: usize) -> serde_json::Value {
             shape: Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: &sa }),
         };
         let t0 = Instant::now();
-        let res = mpc::solve(&p, &params, if warm.is_empty() { None } else { Some(&warm) }, [0.0; 3]);
+        let res = mpc::solve_with(&mut ws, &p, &params, if warm.is_empty() { None } else { Some(&warm) }, [0.0; 3]);
         times.push(t0.elapsed().as_secs_f64());
         let u = match res {
             Ok(sol) => {
@@ -108,6 +112,8 @@ fn run(planning: bool, steps: usize) -> serde_json::Value {
         "sqp_tol": params.sqp_tol,
         "solver_tol": params.solver_tol,
         "solver_equilibrate": params.solver_equilibrate,
+        "solver_reuse": reuse,
+        "solver_builds": ws.builds,
         "steps": steps,
         "solve_time_per_step": stats(times),
         "iterations_per_step": iters as f64 / steps as f64,

@@ -37,7 +37,8 @@
 //! step, so the sequence of QPs runs across steps, each linearised about the previous step's
 //! solution (2 QPs per step roughly double the solve time; see `benches/mpc.rs`). clarabel is
 //! an interior-point solver and takes no primal warm start; the warm start is the
-//! linearisation point.
+//! linearisation point. The navigator keeps the clarabel solver between steps and only
+//! overwrites its data while the QP's sparsity pattern stays the same ([`MpcWorkspace`]).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
@@ -249,7 +250,67 @@ fn rollout(p: &MpcProblem, u: &[[f64; 3]], with_grad: bool) -> Rollout {
 
 /// Solves the MPC. `warm` is the nominal trajectory to linearise about first (the previous
 /// solution shifted by one stage; any length, padded with its last entry or with `fallback`).
+/// Each QP gets a fresh clarabel solver (see [`solve_with`] to reuse one across calls).
 pub fn solve(p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fallback: [f64; 3]) -> Result<MpcSolution, MpcError> {
+    solve_with(&mut MpcWorkspace::fresh(), p, params, warm, fallback)
+}
+
+/// The clarabel solver kept between MPC solves ([`solve_with`]).
+///
+/// Building a solver costs as much as a fifth of its solve (problem checks, equilibration, the
+/// AMD ordering and symbolic factorisation of the KKT matrix). The QPs of consecutive control
+/// steps share their sparsity pattern as long as the same constraints are active in the
+/// formulation (the energy term present or not, the same position limits in reach), so a
+/// workspace keeps the last solver and overwrites its data (`update_data`) when the pattern
+/// of P and A and the settings match; otherwise it builds a new one. The reused solver keeps
+/// the equilibration (scaling) computed from the data it was built with, so its iterates, and
+/// the solution within the solver tolerance, differ from a fresh solver's.
+pub struct MpcWorkspace {
+    reuse: bool,
+    cached: Option<CachedSolver>,
+    /// Solvers built so far.
+    pub builds: u64,
+    /// QPs solved on a reused solver.
+    pub reuses: u64,
+}
+
+struct CachedSolver {
+    solver: DefaultSolver<f64>,
+    p_colptr: Vec<usize>,
+    p_rowval: Vec<usize>,
+    a_colptr: Vec<usize>,
+    a_rowval: Vec<usize>,
+    a_rows: usize,
+    settings_key: (u32, u64, bool),
+}
+
+impl Default for MpcWorkspace {
+    /// A workspace that reuses its solver.
+    fn default() -> Self {
+        Self { reuse: true, cached: None, builds: 0, reuses: 0 }
+    }
+}
+
+impl std::fmt::Debug for MpcWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MpcWorkspace").field("reuse", &self.reuse).field("cached", &self.cached.is_some()).field("builds", &self.builds).field("reuses", &self.reuses).finish()
+    }
+}
+
+impl MpcWorkspace {
+    /// A workspace that never reuses a solver (every QP builds its own, as [`solve`] does).
+    pub fn fresh() -> Self {
+        Self { reuse: false, ..Self::default() }
+    }
+
+    /// Drops the kept solver (the next QP builds a new one, with a new equilibration).
+    pub fn clear(&mut self) {
+        self.cached = None;
+    }
+}
+
+/// [`solve`] with the clarabel solver kept in `ws` between calls (see [`MpcWorkspace`]).
+pub fn solve_with(ws: &mut MpcWorkspace, p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fallback: [f64; 3]) -> Result<MpcSolution, MpcError> {
     let n = params.horizon + 1;
     if params.horizon == 0 {
         return Err(MpcError::Input("horizon must be at least 1".into()));
@@ -275,7 +336,7 @@ pub fn solve(p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fall
     let mut iterations = 0u32;
     let mut qps = 0;
     for _ in 0..params.sqp_iters.max(1) {
-        let (sol, it) = solve_qp(&pp, params, &nominal, u3_ref)?;
+        let (sol, it) = solve_qp(ws, &pp, params, &nominal, u3_ref)?;
         iterations += it;
         qps += 1;
         let change = sol.iter().zip(&nominal).flat_map(|(a, b)| (0..3).map(move |i| (a[i] - b[i]).abs())).fold(0.0, f64::max);
@@ -297,7 +358,7 @@ pub fn solve(p: &MpcProblem, params: &MpcParams, warm: Option<&[[f64; 3]]>, fall
 }
 
 /// One QP about `nominal`; returns the new U and the interior-point iterations.
-fn solve_qp(p: &MpcProblem, params: &MpcParams, nominal: &[[f64; 3]], u3_ref: f64) -> Result<(Vec<[f64; 3]>, u32), MpcError> {
+fn solve_qp(ws: &mut MpcWorkspace, p: &MpcProblem, params: &MpcParams, nominal: &[[f64; 3]], u3_ref: f64) -> Result<(Vec<[f64; 3]>, u32), MpcError> {
     let n = nominal.len();
     let nv = 3 * n;
     let ro = rollout(p, nominal, true);
@@ -460,18 +521,39 @@ fn solve_qp(p: &MpcProblem, params: &MpcParams, nominal: &[[f64; 3]], u3_ref: f6
         tol_ktratio: tol.sqrt().min(1e-6),
         ..DefaultSettings::default()
     };
-    let cones = [SupportedConeT::NonnegativeConeT(m)];
-    let mut solver = DefaultSolver::new(&pmat, &qv, &amat, &bv, &cones, settings).map_err(|e| MpcError::Setup(e.to_string()))?;
-    solver.solve();
-    let st = solver.solution.status;
+    let settings_key = (settings.max_iter, tol.to_bits(), settings.equilibrate_enable);
+    let same = |c: &CachedSolver| {
+        c.settings_key == settings_key && c.a_rows == m && c.p_colptr == pmat.colptr && c.p_rowval == pmat.rowval && c.a_colptr == amat.colptr && c.a_rowval == amat.rowval
+    };
+    let mut cached = ws.cached.take().filter(|c| ws.reuse && same(c));
+    let updated = match cached.as_mut() {
+        Some(c) => c.solver.update_data(&pmat, &qv, &amat, &bv).is_ok(),
+        None => false,
+    };
+    let mut c = if updated {
+        ws.reuses += 1;
+        cached.expect("updated implies cached")
+    } else {
+        let cones = [SupportedConeT::NonnegativeConeT(m)];
+        let solver = DefaultSolver::new(&pmat, &qv, &amat, &bv, &cones, settings).map_err(|e| MpcError::Setup(e.to_string()))?;
+        ws.builds += 1;
+        CachedSolver { solver, p_colptr: pmat.colptr.clone(), p_rowval: pmat.rowval.clone(), a_colptr: amat.colptr.clone(), a_rowval: amat.rowval.clone(), a_rows: m, settings_key }
+    };
+    c.solver.solve();
+    let st = c.solver.solution.status;
     if !matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        // A failed solve is retried on a fresh solver next time.
         return Err(MpcError::Status(format!("{st:?}")));
     }
-    let x = &solver.solution.x;
+    let x = &c.solver.solution.x;
     if x.len() != nv || x.iter().any(|v| !v.is_finite()) {
         return Err(MpcError::NonFinite);
     }
     // Interior-point solutions sit within tolerance of the bounds; snap them inside.
     let u: Vec<[f64; 3]> = (0..n).map(|k| [x[3 * k].clamp(-1.0, 1.0), x[3 * k + 1].clamp(-1.0, 1.0), x[3 * k + 2].clamp(0.0, u3_ref)]).collect();
-    Ok((u, solver.solution.iterations))
+    let iterations = c.solver.solution.iterations;
+    if ws.reuse {
+        ws.cached = Some(c);
+    }
+    Ok((u, iterations))
 }

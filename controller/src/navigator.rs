@@ -239,6 +239,9 @@ pub struct Navigator {
     shape_sensor: Option<Box<dyn ShapeSensor>>,
     elastic: Option<ElasticModel>,
     state: NavigatorState,
+    /// The MPC's clarabel solver, kept between steps (not state: a restored run starts a new
+    /// one).
+    mpc_ws: mpc::MpcWorkspace,
 }
 
 impl Navigator {
@@ -256,7 +259,7 @@ impl Navigator {
         }
         let basis = Self::basis(&params, &limits);
         let state = NavigatorState { image_net: Some(ImageJacobianNet::new(basis, params.initial_jacobian)), ..Default::default() };
-        Ok(Self { params, limits, depth, shape_sensor: None, elastic: None, state })
+        Ok(Self { params, limits, depth, shape_sensor: None, elastic: None, state, mpc_ws: mpc::MpcWorkspace::default() })
     }
 
     fn basis(params: &NavigatorParams, limits: &MotorLimits) -> RbfBasis {
@@ -294,6 +297,7 @@ impl Navigator {
     /// fresh ones.
     pub fn restore(&mut self, state: NavigatorState) {
         self.state = state;
+        self.mpc_ws.clear();
         if self.state.image_net.is_none() {
             self.state.image_net = Some(ImageJacobianNet::new(Self::basis(&self.params, &self.limits), self.params.initial_jacobian));
         }
@@ -481,7 +485,7 @@ impl Navigator {
                     };
                     let warm = if self.state.warm.is_empty() { None } else { Some(self.state.warm.as_slice()) };
                     let t0 = std::time::Instant::now();
-                    let res = mpc::solve(&problem, &mp, warm, u_vl);
+                    let res = mpc::solve_with(&mut self.mpc_ws, &problem, &mp, warm, u_vl);
                     tel.solve_time_s = Some(t0.elapsed().as_secs_f64());
                     match res {
                         Ok(sol) if sol.u.first().is_some_and(|u0| u0.iter().all(|v| v.is_finite())) => {

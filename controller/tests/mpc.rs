@@ -317,3 +317,49 @@ fn closed_loop_planning_uses_less_energy_flow_than_no_planning() {
     assert!(fp < 0.8 * fv, "planning {fp} J vs no-planning {fv} J");
     assert!(ep < 0.05 && ev < 0.05, "both centre the lumen: {ep} {ev}");
 }
+
+#[test]
+fn a_reused_solver_solves_within_tolerance_and_rebuilds_on_a_new_pattern() {
+    let l = limits();
+    let (sp, _) = trained_predictor();
+    let sa = sp.profile.active_vec();
+    let net = image_net([[0.15, 0.9, 0.1], [0.9, -0.1, -0.05]]);
+    let mut ws = mpc::MpcWorkspace::default();
+    let mut rng = Lcg(7);
+    let params = MpcParams::default();
+    for k in 0..40 {
+        let p = MpcProblem {
+            dt_s: 1.0 / 30.0,
+            e_n: [rng.range(-0.4, 0.4), rng.range(-0.4, 0.4)],
+            // From step 20 on, q1's upper limit is within reach of the horizon: its position
+            // constraints join A (a new pattern, so a new solver).
+            q: [if k < 20 { rng.range(-0.5, 0.5) } else { rng.range(1.7, 1.8) }, rng.range(-0.5, 0.5), 0.2],
+            vmax: l.velocity_max,
+            qmin: l.position_min,
+            qmax: l.position_max,
+            u3_ref: rng.range(0.2, 1.0),
+            u_prev: [0.0; 3],
+            image: &net,
+            shape: if k % 2 == 0 { Some(ShapeTerm { net: &sp.net, energy: sp.model(), s_a: &sa }) } else { None },
+        };
+        let reused = mpc::solve_with(&mut ws, &p, &params, None, [0.0; 3]).unwrap();
+        let fresh = mpc::solve(&p, &params, None, [0.0; 3]).unwrap();
+        // Only the equilibration differs, so both are solutions to the solver tolerance (gap
+        // 1e-6): the cost agrees to 1e-6 (absolute gap) or 1e-5 relative; the speeds agree to
+        // well within sqrt(gap / curvature) along the flattest directions of the cost (the
+        // late stages and the active position limits, held only by the 1e-3 smoothness weight:
+        // about 0.03), here to 1e-3.
+        let du0 = (0..3).map(|i| (reused.u[0][i] - fresh.u[0][i]).abs()).fold(0.0, f64::max);
+        let du = reused.u.iter().zip(&fresh.u).flat_map(|(a, b)| (0..3).map(move |i| (a[i] - b[i]).abs())).fold(0.0, f64::max);
+        assert!(du < 1e-3, "step {k}: |du_0| = {du0}, |du| = {du}");
+        assert!((reused.cost - fresh.cost).abs() <= (1e-5 * fresh.cost.abs()).max(1e-6), "step {k}: {} vs {}", reused.cost, fresh.cost);
+    }
+    assert_eq!((ws.builds, ws.reuses), (2, 38), "{ws:?}");
+    // A fresh workspace never keeps a solver: the same bits as `solve`.
+    let p = MpcProblem { dt_s: 1.0 / 30.0, e_n: [0.2, -0.1], q: [0.0, 0.0, 0.2], vmax: l.velocity_max, qmin: l.position_min, qmax: l.position_max, u3_ref: 1.0, u_prev: [0.0; 3], image: &net, shape: None };
+    let mut fresh_ws = mpc::MpcWorkspace::fresh();
+    for _ in 0..2 {
+        assert_eq!(mpc::solve_with(&mut fresh_ws, &p, &params, None, [0.0; 3]).unwrap(), mpc::solve(&p, &params, None, [0.0; 3]).unwrap());
+    }
+    assert_eq!((fresh_ws.builds, fresh_ws.reuses), (2, 0));
+}
