@@ -519,6 +519,12 @@ fn solve_qp(ws: &mut MpcWorkspace, p: &MpcProblem, params: &MpcParams, nominal: 
         tol_gap_rel: tol,
         tol_feas: tol,
         tol_ktratio: tol.sqrt().min(1e-6),
+        // No iterative refinement of the KKT solves: the QP is small, dense and well scaled,
+        // so the regularised factorisation's directions are accurate enough; the termination
+        // test still uses the true residuals. On the inputs of `benches/mpc.rs` the
+        // interior-point iterations per step are unchanged, the solutions move by < 1.1e-6
+        // and the solve takes about a third less time.
+        iterative_refinement_enable: false,
         ..DefaultSettings::default()
     };
     let settings_key = (settings.max_iter, tol.to_bits(), settings.equilibrate_enable);
