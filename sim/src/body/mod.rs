@@ -64,8 +64,32 @@ impl DeviceError for TwinMotorError {
     }
 }
 
-/// Clearance of the guide tube behind the entry, in metres.
+/// Clearance of the guide tube behind the entry, in metres (between the scope and the
+/// middle of each of the tube's flat sides).
 pub const GUIDE_CLEARANCE_M: f64 = 0.002;
+
+/// Sides of the guide tube's polygonal cross-section (one side flat at the bottom).
+///
+/// Why 8 and not a finer polygon: the shaft behind the entry lies on the guide's floor, and
+/// every side within the contact prediction distance ([`rod::CONTACT_PREDICTION_M`]) of a link
+/// is a contact plane the solver works on. In a 24-gon (the former tube, 2 mm clearance) the
+/// sides at 15°..60° from the floor are only 0.07..1.0 mm from a link resting on it, so each
+/// link carried 7 contact planes: on Task 3 about 1250 guide contact points against about 30
+/// with the phantom, and most of the physics step. With 8 sides the next sides are 45° away and
+/// 0.59 mm from the resting link (3 planes, about 550 points). The guide is a frictionless
+/// modelling aid that keeps the shaft on the entry axis; its flat sides keep the 2 mm clearance
+/// (the inscribed radius is the scope's radius plus [`GUIDE_CLEARANCE_M`]) and its corners allow
+/// 2.2 mm instead of the 24-gon's 2.0 mm. Measured on the Task 3 closed loop (oracle depth, 20 s,
+/// one core, loaded machine): physics 7.2 ms per control step with the 24-gon in 5 cm rings and
+/// 3 cm chunks, 3.5-3.7 ms with 8 sides in [`GUIDE_SEGMENT_M`] segments.
+pub const GUIDE_SIDES: usize = 8;
+
+/// Length of the guide tube's triangles along its axis and of its collider chunks, in metres.
+///
+/// The tube is straight, so its triangles may be long: 0.3 m (a 1.6 m guide is 6 chunks of
+/// 16 triangles each) instead of rings of 5 cm in 3 cm chunks ([`WALL_CHUNK_M`], tuned for the
+/// phantom's curved wall), which gave each link 2 to 3 contact pairs with the guide.
+pub const GUIDE_SEGMENT_M: f64 = 0.3;
 
 /// The simulated endoscope inside its phantom.
 pub struct ScopeBody {
@@ -109,13 +133,17 @@ pub fn frame_along(origin: Vector3<f64>, dir: Vector3<f64>, down: Vector3<f64>) 
     Isometry3::from_parts(Translation3::from(origin), UnitQuaternion::from_rotation_matrix(&rot))
 }
 
-/// A straight tube mesh (inward normals) of `radius` from `a` to `b`.
+/// A straight tube mesh (inward normals) from `z0` to `z1` along the frame's z: a prism of
+/// `nv` flat sides with inscribed radius `radius`, one side centred on the frame's +y.
 fn tube_mesh(frame: &Isometry3<f64>, z0: f64, z1: f64, radius: f64, nv: usize, rings: usize) -> TriMesh {
     let mut m = TriMesh::default();
+    let half = std::f64::consts::PI / nv as f64;
+    // Vertex (circumscribed) radius; vertices half a side either side of +y.
+    let radius = radius / half.cos();
     for i in 0..=rings {
         let z = z0 + (z1 - z0) * i as f64 / rings as f64;
         for k in 0..nv {
-            let a = std::f64::consts::TAU * k as f64 / nv as f64;
+            let a = std::f64::consts::FRAC_PI_2 + half + std::f64::consts::TAU * k as f64 / nv as f64;
             let p = frame * nalgebra::Point3::new(radius * a.cos(), radius * a.sin(), z);
             m.vertices.push([p.x, p.y, p.z]);
         }
@@ -160,6 +188,11 @@ pub const WALL_CHUNK_M: f64 = 0.03;
 /// 0.40, 1.2 cm 0.44, with a 0.5 mm recycle distance and no clustering: 0.49). The surface is
 /// the same triangles (no decimation). Chunks are ordered by cell index (deterministic).
 pub fn add_wall_chunked(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str) -> Result<Vec<ColliderHandle>, BodyError> {
+    add_wall_in_chunks(world, mesh, friction, name, WALL_CHUNK_M)
+}
+
+/// [`add_wall_chunked`] with cubic cells of edge `chunk_m` (metres) instead of [`WALL_CHUNK_M`].
+pub fn add_wall_in_chunks(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64, name: &str, chunk_m: f64) -> Result<Vec<ColliderHandle>, BodyError> {
     let mut cells: std::collections::BTreeMap<[i64; 3], Vec<[u32; 3]>> = std::collections::BTreeMap::new();
     for t in &mesh.triangles {
         let mut c = [0.0f64; 3];
@@ -172,12 +205,12 @@ pub fn add_wall_chunked(world: &mut PhysicsWorld, mesh: &TriMesh, friction: f64,
         if c.iter().any(|x| !x.is_finite()) {
             return Err(BodyError::Phantom { name: name.into(), message: "non-finite vertex".into() });
         }
-        let key = [(c[0] / WALL_CHUNK_M).floor() as i64, (c[1] / WALL_CHUNK_M).floor() as i64, (c[2] / WALL_CHUNK_M).floor() as i64];
+        let key = [(c[0] / chunk_m).floor() as i64, (c[1] / chunk_m).floor() as i64, (c[2] / chunk_m).floor() as i64];
         cells.entry(key).or_default().push(*t);
     }
     let mut out = Vec::with_capacity(cells.len());
     for (key, tris) in cells {
-        let centre = Vector3::new((key[0] as f64 + 0.5) * WALL_CHUNK_M, (key[1] as f64 + 0.5) * WALL_CHUNK_M, (key[2] as f64 + 0.5) * WALL_CHUNK_M);
+        let centre = Vector3::new((key[0] as f64 + 0.5) * chunk_m, (key[1] as f64 + 0.5) * chunk_m, (key[2] as f64 + 0.5) * chunk_m);
         let mut remap: HashMap<u32, u32> = HashMap::new();
         let mut verts: Vec<Vector> = Vec::new();
         let mut idx: Vec<[u32; 3]> = Vec::with_capacity(tris.len());
@@ -300,8 +333,9 @@ impl ScopeBody {
         let walls = add_wall_chunked(&mut rod.world, &phantom.mesh, physics.wall_friction, &phantom.name)?;
         let guide_frame = frame_along(Vector3::from(p0), entry_dir, down);
         let guide_len = behind + 0.1;
-        let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, 24, ((guide_len / 0.05).ceil() as usize).max(1));
-        let guide_h = add_wall_chunked(&mut rod.world, &guide, 0.0, "guide tube")?;
+        let rings = ((guide_len / GUIDE_SEGMENT_M).ceil() as usize).max(1);
+        let guide = tube_mesh(&guide_frame, -guide_len, 0.002, 0.5 * scope.diameter_m + GUIDE_CLEARANCE_M, GUIDE_SIDES, rings);
+        let guide_h = add_wall_in_chunks(&mut rod.world, &guide, 0.0, "guide tube", GUIDE_SEGMENT_M)?;
         let wall_colliders: HashMap<ColliderHandle, bool> = walls.iter().map(|h| (*h, true)).chain(guide_h.iter().map(|h| (*h, false))).collect();
         // Active joints: the share of each joint's Voronoi cell inside the active section.
         let s_active = scope.passive_length_m;

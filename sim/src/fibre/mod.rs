@@ -93,17 +93,40 @@ pub struct FibreModel {
     dropped: Vec<bool>,
     spin_rad_per_m: f64,
     field: StrainField,
+    /// [`CoreGeometry`] of every core at every grating (grating-major).
+    geometry: Vec<CoreGeometry>,
 }
 
 /// Exact strain of a core at radius `radius_m` and cross-section angle `theta_rad` (from d1
 /// towards d2) of a fibre spun at `spin_rad_per_m`, under curvature `kappa` (1/m, about d1,
 /// d2), torsion `tau` (rad/m) and axial strain `axial` (see the module docs).
 pub fn core_strain(radius_m: f64, theta_rad: f64, spin_rad_per_m: f64, kappa: [f64; 2], tau: f64, axial: f64) -> f64 {
-    let (s, c) = theta_rad.sin_cos();
-    let along = 1.0 + axial + radius_m * (kappa[0] * s - kappa[1] * c);
-    let across = radius_m * (spin_rad_per_m + tau);
-    let rest = (1.0 + (radius_m * spin_rad_per_m).powi(2)).sqrt();
-    (along * along + across * across).sqrt() / rest - 1.0
+    CoreGeometry::new(radius_m, theta_rad, spin_rad_per_m).strain(spin_rad_per_m, kappa, tau, axial)
+}
+
+/// The strain-independent part of [`core_strain`] for one core at one grating: its radius,
+/// the sine and cosine of its angle and its unstrained helical length factor (precomputed
+/// once per fibre; [`FibreModel::core_strains`] runs every physics step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CoreGeometry {
+    radius_m: f64,
+    sin: f64,
+    cos: f64,
+    rest: f64,
+}
+
+impl CoreGeometry {
+    fn new(radius_m: f64, theta_rad: f64, spin_rad_per_m: f64) -> Self {
+        let (sin, cos) = theta_rad.sin_cos();
+        Self { radius_m, sin, cos, rest: (1.0 + (radius_m * spin_rad_per_m).powi(2)).sqrt() }
+    }
+
+    /// The exact strain of [`core_strain`].
+    fn strain(&self, spin_rad_per_m: f64, kappa: [f64; 2], tau: f64, axial: f64) -> f64 {
+        let along = 1.0 + axial + self.radius_m * (kappa[0] * self.sin - kappa[1] * self.cos);
+        let across = self.radius_m * (spin_rad_per_m + tau);
+        (along * along + across * across).sqrt() / self.rest - 1.0
+    }
 }
 
 /// How the strain between the given nodes is read.
@@ -218,7 +241,12 @@ impl FibreModel {
             active_length_m,
         };
         cal.validate().map_err(|reason| FibreError::Config { field: "fibre", reason })?;
-        Ok(FibreModel { cfg: cfg.clone(), cal, dropped, spin_rad_per_m: spin, field: StrainField::Linear })
+        let geometry = cal
+            .grating_s_m
+            .iter()
+            .flat_map(|&s| cal.cores.iter().map(move |core| CoreGeometry::new(core.radius_m, core.angle_rad + spin * s, spin)))
+            .collect();
+        Ok(FibreModel { cfg: cfg.clone(), cal, dropped, spin_rad_per_m: spin, field: StrainField::Linear, geometry })
     }
 
     /// Reads the strain given to [`FibreModel::sample`] as `field` (default: linear).
@@ -265,11 +293,9 @@ impl FibreModel {
         let ng = self.cal.n_gratings();
         let mut eps = Vec::with_capacity(nc * ng);
         for j in 0..ng {
-            let s = self.cal.grating_s_m[j];
-            let st = strain_in(strain, s, self.field);
-            for core in &self.cal.cores {
-                let theta = core.angle_rad + self.spin_rad_per_m * s;
-                eps.push(core_strain(core.radius_m, theta, self.spin_rad_per_m, st.kappa, st.tau, st.axial));
+            let st = strain_in(strain, self.cal.grating_s_m[j], self.field);
+            for g in &self.geometry[j * nc..(j + 1) * nc] {
+                eps.push(g.strain(self.spin_rad_per_m, st.kappa, st.tau, st.axial));
             }
         }
         eps
