@@ -69,29 +69,38 @@ impl DeviceError for TwinMotorError {
 pub const GUIDE_CLEARANCE_M: f64 = 0.002;
 
 /// Sides of the guide tube's polygonal cross-section (one side flat at the bottom; the
-/// inscribed radius is the scope's radius plus [`GUIDE_CLEARANCE_M`], the corners allow 2.02 mm).
+/// inscribed radius is the scope's radius plus [`GUIDE_CLEARANCE_M`], so the flat sides keep the
+/// 2 mm clearance and the corners allow 2.16 mm).
 ///
-/// Where the physics time goes: the shaft behind the entry lies on the guide's floor, and every
+/// Where the physics time went: the shaft behind the entry lies on the guide's floor, and every
 /// side within the contact prediction distance ([`rod::CONTACT_PREDICTION_M`]) of a link is a
-/// contact plane the solver works on. In the 24-gon the sides at 15..60 degrees from the floor
-/// are only 0.07..1.0 mm from a link resting on it (7 planes a link): on Task 3 about 1250 guide
-/// contact points against about 30 with the phantom. 8 sides (the next sides 45 degrees away,
-/// 0.59 mm from the link: about 550 points) were measured and not kept: Task 3 loop physics
-/// 3.0-3.2 ms a control step against 4.6 ms for this 24-gon in [`GUIDE_SEGMENT_M`] segments and
-/// 7.0-7.4 ms for the former 5 cm rings (oracle depth, 20 s, one core, loaded machine), but the
-/// guide's contact forces (which the contact-force metrics and the safety limit count) came out
-/// twice as jumpy on the full Task 1 (std 0.34 N against 0.17 N, largest 0.1 s mean 2.76 N
-/// against 1.38 N; 24-gon in long segments: 0.21 N, 2.00 N), a cross-section effect, not settled.
-pub const GUIDE_SIDES: usize = 24;
+/// contact plane the solver works on. In the former 24-gon the sides at 15..60 degrees from the
+/// floor are only 0.07..1.0 mm from a link resting on it (7 planes a link): on Task 3 about 1250
+/// guide contact points against about 30 with the phantom, most of the physics step. With 8
+/// sides the next sides are 45 degrees away and 0.59 mm from the resting link (3 planes, about
+/// 550 points). The guide is a frictionless modelling aid that keeps the shaft on the entry
+/// axis. Measured (oracle depth unless said, 20 s, one core, loaded machine, main's binary in the
+/// same minute), physics per control step:
+/// * Task 3: 7.0-7.4 ms (24-gon, 5 cm rings, 3 cm chunks) -> 3.0-3.2 ms (8 sides,
+///   [`GUIDE_SEGMENT_M`]); Task 1: 7.1-7.8 -> 3.1 ms; with VDEN depth 7.31 -> 3.22 (Task 3) and
+///   7.52 -> 3.31 ms (Task 1).
+/// * The 24-gon in [`GUIDE_SEGMENT_M`] segments (the same surface): 4.6 ms, but the shortened
+///   Task 2 of `tests/scenarios.rs` then oscillated (L_et 1652 / 1783 mm, planning / no planning,
+///   against 380 / 396 mm with the former guide and 287 / 304 mm with 8 sides; the test allows
+///   600): Task 2's adaptive servo is sensitive to small changes of the contact dynamics.
+/// * Price: the guide's contact forces, which the contact-force metrics and the safety limit
+///   count (they are not phantom contacts), came out jumpier on the full Task 1 (std 0.34 N
+///   against 0.17 N, largest per step 4.88 N against 2.17 N, largest 0.1 s mean 2.76 N against
+///   1.38 N; outcome unchanged: T_in 102.9 s, L_et 1838 against 1854 mm). Full Task 3 (oracle,
+///   planning): success, T_in 132.4 s, L_et 2485 mm, largest 4.57 N per step / 3.91 N over 0.1 s.
+pub const GUIDE_SIDES: usize = 8;
 
 /// Length of the guide tube's triangles along its axis and of its collider chunks, in metres.
 ///
 /// The tube is straight, so long triangles give exactly the same surface: 0.3 m (a 1.6 m guide
-/// is 6 chunks of 48 triangles) instead of rings of 5 cm in 3 cm chunks ([`WALL_CHUNK_M`], tuned
+/// is 6 chunks of 16 triangles) instead of rings of 5 cm in 3 cm chunks ([`WALL_CHUNK_M`], tuned
 /// for the phantom's curved wall), which gave each link 2 to 3 contact pairs with the guide, each
-/// solved with its own contact points. Measured on the closed loop (oracle depth, 20 s, one core,
-/// loaded machine, main's binary in the same minute): physics per control step 7.05 -> 4.57 ms
-/// (Task 3) and 7.10 -> 4.62 ms (Task 1).
+/// solved with its own contact points.
 pub const GUIDE_SEGMENT_M: f64 = 0.3;
 
 /// The simulated endoscope inside its phantom.
