@@ -111,7 +111,8 @@ pub struct Metrics {
     pub shape_flow_error: Stat,
     /// Deep-region IoU between the depth estimate and the truth per frame (1 for the oracle).
     pub deep_region_iou: Stat,
-    /// Largest wall contact force per step (N), from ground truth.
+    /// Largest wall contact force per step (N), from ground truth: the phantom's wall only,
+    /// not the guide tube behind the entry (the robot's hardware).
     pub contact_force_n: Stat,
     /// Largest contact force averaged over the safety window (`safety.contact_force_window_s`),
     /// the value the safety limit applies to, in N.

@@ -50,7 +50,9 @@ pub struct ScopeTruth {
     pub bending_energy_j: f64,
     /// Torsion elastic energy E_t = sum 1/2 GJ tau^2 ds, in J.
     pub torsion_energy_j: f64,
-    /// Current wall contacts.
+    /// Current contacts with the phantom's wall (not the guide tube behind the entry: it is
+    /// the robot's hardware, not tissue). The contact-force metrics and the safety limit use
+    /// these.
     pub contacts: Vec<Contact>,
     /// Largest current penetration into the wall, in metres.
     pub max_penetration_m: f64,

@@ -88,11 +88,13 @@ pub const GUIDE_CLEARANCE_M: f64 = 0.002;
 ///   Task 2 of `tests/scenarios.rs` then oscillated (L_et 1652 / 1783 mm, planning / no planning,
 ///   against 380 / 396 mm with the former guide and 287 / 304 mm with 8 sides; the test allows
 ///   600): Task 2's adaptive servo is sensitive to small changes of the contact dynamics.
-/// * Price: the guide's contact forces, which the contact-force metrics and the safety limit
-///   count (they are not phantom contacts), came out jumpier on the full Task 1 (std 0.34 N
-///   against 0.17 N, largest per step 4.88 N against 2.17 N, largest 0.1 s mean 2.76 N against
-///   1.38 N; outcome unchanged: T_in 102.9 s, L_et 1838 against 1854 mm). Full Task 3 (oracle,
-///   planning): success, T_in 132.4 s, L_et 2485 mm, largest 4.57 N per step / 3.91 N over 0.1 s.
+/// * The guide's own contact forces came out jumpier on the full Task 1 (std 0.34 N against
+///   0.17 N, largest per step 4.88 N against 2.17 N, largest 0.1 s mean 2.76 N against 1.38 N;
+///   outcome unchanged: T_in 102.9 s, L_et 1838 against 1854 mm; full Task 3, oracle, planning:
+///   success, T_in 132.4 s, L_et 2485 mm, largest 4.57 N per step / 3.91 N over 0.1 s). Those
+///   figures counted the guide; since then [`ScopeTruth::contacts`](crate::truth::ScopeTruth),
+///   and with it the contact-force metrics and the 5 N safety limit, holds the phantom's
+///   contacts only (the guide is the robot's hardware, not tissue).
 pub const GUIDE_SIDES: usize = 8;
 
 /// Length of the guide tube's triangles along its axis and of its collider chunks, in metres.
@@ -489,7 +491,9 @@ impl ScopeBody {
             })
             .collect();
         let (eb, et) = self.rod.energies(false);
-        let contacts = self.contacts();
+        // The phantom's contacts only: the guide tube behind the entry is the robot's own
+        // hardware, not tissue, so its forces are neither wall contact nor a safety concern.
+        let contacts = self.contacts_with(true);
         let max_pen = self.max_wall_penetration_m();
         let tip_p = tip.translation.vector;
         let (progress, _) = self.centreline.project([tip_p.x, tip_p.y, tip_p.z]);
@@ -541,8 +545,9 @@ impl ScopeBody {
         pen.max(0.0)
     }
 
-    /// Current wall contacts (points within the contact prediction distance that carry a
-    /// force or overlap), with their normal forces (solver impulse / dt).
+    /// Current contacts with the phantom's wall and the guide tube (points within the contact
+    /// prediction distance that carry a force or overlap), with their normal forces (solver
+    /// impulse / dt). [`ScopeBody::truth`] keeps the phantom's only.
     pub fn contacts(&self) -> Vec<Contact> {
         self.contacts_with(false)
     }

@@ -45,6 +45,8 @@ pub const CONTACT_HZ: f32 = 1000.0;
 /// against 270-400 mm over three sessions, ratio 1.66-2.45 against the test's 1.5), where 1 mm
 /// gives 259 against 303 mm (1.17). Path length over 40 mm of insertion is sensitive to small
 /// differences in the contact dynamics; which setting is nearer a real scope was not settled.
+/// (Since then the guide tube behind the entry, where most predicted points were, has 8 sides
+/// and the test compares with the mean of three twin seeds; 0.5 mm has not been tried again.)
 ///
 /// Every predicted point is a constraint solved in every sweep of every substep, so the
 /// distance sets much of the solver's cost; it must exceed what a link travels towards a wall
