@@ -110,6 +110,7 @@ pub mod lod;
 pub mod testmesh;
 pub mod texture;
 
+use std::mem::ManuallyDrop;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -284,6 +285,7 @@ fn describe(info: &wgpu::AdapterInfo) -> AdapterDescription {
 
 /// Lists the adapters wgpu finds for GL and Vulkan (for `endotwin` diagnostics and tests).
 pub fn list_adapters() -> Vec<AdapterDescription> {
+    let _lifetime = gpu_access();
     let instance = make_instance(AdapterChoice::Auto);
     pollster::block_on(instance.enumerate_adapters(AdapterChoice::Auto.backends())).iter().map(|a| describe(&a.get_info())).collect()
 }
@@ -375,8 +377,24 @@ fn lod_rule(chunks: &[cull::Chunk], intrinsics: &CameraIntrinsics, on: bool) -> 
     (on && chunks.iter().any(|c| !c.levels.is_empty())).then(|| lod::LodRule::new(intrinsics.fx.max(intrinsics.fy), lens::distortion(intrinsics)))
 }
 
-/// The headless camera renderer for one phantom.
-pub struct Renderer {
+/// Serialises every use of the graphics driver across threads: making a renderer's wgpu
+/// objects, drawing and reading a frame, and dropping them. `endotwin experiment` runs trials
+/// in parallel threads, each with its own renderer, and on a software rasteriser all of them
+/// share one driver screen: Mesa's llvmpipe shares its rasteriser between contexts, and wgpu's
+/// GL backend shares EGL's process-wide display state between instances (gfx-rs/wgpu issue
+/// 4293). Measured: the Table I run crashed (SIGSEGV inside `swrast_dri.so`, under
+/// `Queue::submit`, while the other trial's thread waited on a lock in the same driver path)
+/// twice in 3 runs with the deferred renderer's texture-reading shading pass, after 3 and 21
+/// minutes; with this lock it ran to the end. A frame is a few milliseconds of a trial's
+/// 33 ms control step, so two jobs rarely wait for each other.
+static GPU_ACCESS: Mutex<()> = Mutex::new(());
+
+fn gpu_access() -> std::sync::MutexGuard<'static, ()> {
+    GPU_ACCESS.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// A renderer's wgpu objects.
+struct Gpu {
     device: wgpu::Device,
     queue: wgpu::Queue,
     /// The geometry pass: ray depth and shading normal per pixel.
@@ -389,6 +407,19 @@ pub struct Renderer {
     uniform_buf: wgpu::Buffer,
     vertex_buf: wgpu::Buffer,
     index_buf: wgpu::Buffer,
+    color_tex: wgpu::Texture,
+    depth_tex: wgpu::Texture,
+    color_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+    zbuf_view: wgpu::TextureView,
+    normal_view: wgpu::TextureView,
+    readback: wgpu::Buffer,
+}
+
+/// The headless camera renderer for one phantom.
+pub struct Renderer {
+    /// Every wgpu object, dropped under [`GPU_ACCESS`] (see there).
+    gpu: ManuallyDrop<Gpu>,
     /// Triangles of the phantom's mesh (the index buffer holds the coarse levels after them).
     mesh_triangles: usize,
     /// Triangles drawn for the last frame.
@@ -401,19 +432,21 @@ pub struct Renderer {
     /// The level-of-detail rule (`None`: the exact mesh everywhere).
     lod: Option<lod::LodRule>,
     theta_clip: f64,
-    color_tex: wgpu::Texture,
-    depth_tex: wgpu::Texture,
-    color_view: wgpu::TextureView,
-    depth_view: wgpu::TextureView,
-    zbuf_view: wgpu::TextureView,
-    normal_view: wgpu::TextureView,
-    readback: wgpu::Buffer,
     color_row_bytes: u32,
     depth_offset: u64,
     intrinsics: CameraIntrinsics,
     uniforms: Uniforms,
     adapter: AdapterDescription,
     errors: Arc<Mutex<Vec<String>>>,
+}
+
+impl Drop for Renderer {
+    fn drop(&mut self) {
+        let _lifetime = gpu_access();
+        // SAFETY: `gpu` is dropped exactly once, here, and never used again: `self` is being
+        // dropped and no other method runs after `drop`.
+        unsafe { ManuallyDrop::drop(&mut self.gpu) };
+    }
 }
 
 impl std::fmt::Debug for Renderer {
@@ -479,6 +512,19 @@ impl Renderer {
     /// Among the adapters of the chosen backends it takes a hardware GPU first (discrete,
     /// integrated, virtual), Vulkan before GL on a GPU, GL before Vulkan on a CPU rasteriser.
     pub fn with_adapter(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, choice: AdapterChoice) -> Result<Renderer, RenderError> {
+        // Every wgpu object `build` makes, kept or dropped on an error, is made and dropped
+        // under the lock (see `GPU_ACCESS`); a renderer dropped after it is released takes it
+        // again in `Drop`.
+        let r = {
+            let _gpu = gpu_access();
+            Self::build(phantom, camera, lights, choice)?
+        };
+        r.take_errors()?;
+        Ok(r)
+    }
+
+    /// [`Renderer::with_adapter`]'s work, under [`GPU_ACCESS`].
+    fn build(phantom: &Phantom, camera: &CameraConfig, lights: &LightConfig, choice: AdapterChoice) -> Result<Renderer, RenderError> {
         let intrinsics = lens::intrinsics_from_config(camera)?;
         let tip = lighting::tip_lights(lights)?;
         check_mesh(phantom)?;
@@ -691,7 +737,7 @@ impl Renderer {
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let r = Renderer {
+        let gpu = Gpu {
             color_view: color_tex.create_view(&Default::default()),
             depth_view,
             normal_view,
@@ -705,6 +751,12 @@ impl Renderer {
             uniform_buf,
             vertex_buf,
             index_buf,
+            color_tex,
+            depth_tex,
+            readback,
+        };
+        let r = Renderer {
+            gpu: ManuallyDrop::new(gpu),
             mesh_triangles: phantom.mesh.triangles.len(),
             last_drawn: 0,
             far_cull_m: FAR_M,
@@ -712,9 +764,6 @@ impl Renderer {
             lod: lod_rule(&chunks, &intrinsics, camera.level_of_detail),
             chunks,
             theta_clip,
-            color_tex,
-            depth_tex,
-            readback,
             color_row_bytes: row,
             depth_offset,
             intrinsics,
@@ -722,7 +771,6 @@ impl Renderer {
             adapter: adapter_desc,
             errors,
         };
-        r.take_errors()?;
         Ok(r)
     }
 
@@ -767,6 +815,7 @@ impl Renderer {
     /// forward), stamps the frame with `stamp`, and reads colour and ray depth back to the CPU.
     /// Draws exactly one `u64` from `rng` (the frame's sensor-noise seed), noise or not.
     pub fn render(&mut self, world_from_camera: &Isometry3<f64>, stamp: Stamp, rng: &mut SimRng) -> Result<RenderedFrame, RenderError> {
+        let _gpu = gpu_access();
         let m = world_from_camera.inverse().to_homogeneous();
         if m.iter().any(|v| !v.is_finite()) {
             return Err(RenderError::BadPose(format!("{world_from_camera:?}")));
@@ -775,7 +824,7 @@ impl Renderer {
         self.uniforms.cam_from_world = cols_f32(&m);
         self.uniforms.world_from_cam = cols_f32(&world_from_camera.to_homogeneous());
         self.uniforms.noise_seed = [seed as u32, (seed >> 32) as u32, stamp.seq as u32, 0];
-        self.queue.write_buffer(&self.uniform_buf, 0, bytemuck::bytes_of(&self.uniforms));
+        self.gpu.queue.write_buffer(&self.gpu.uniform_buf, 0, bytemuck::bytes_of(&self.uniforms));
 
         // Draw only what lies within `far_cull_m`; the frame is exact if every pixel's surface
         // is well inside that distance (see "Distance culling" in the module doc), else it is
@@ -802,15 +851,15 @@ impl Renderer {
     /// One draw of the chunks that can reach the image within `far_m` of the lens, and the
     /// read-back of colour (RGB8) and ray depth (m, NaN = no surface).
     fn draw_and_read(&mut self, world_from_camera: &Isometry3<f64>, far_m: f64) -> Result<(Vec<u8>, Vec<f32>), RenderError> {
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera frame") });
+        let mut enc = self.gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera frame") });
         {
             // Geometry: ray depth clears to the bits of 0.0 (no surface), the normal to zero.
             let clear = |view| Some(wgpu::RenderPassColorAttachment { view, depth_slice: None, resolve_target: None, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store } });
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("camera geometry pass"),
-                color_attachments: &[clear(&self.depth_view), clear(&self.normal_view)],
+                color_attachments: &[clear(&self.gpu.depth_view), clear(&self.gpu.normal_view)],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &self.zbuf_view,
+                    view: &self.gpu.zbuf_view,
                     depth_ops: Some(wgpu::Operations { load: wgpu::LoadOp::Clear(1.0), store: wgpu::StoreOp::Discard }),
                     stencil_ops: None,
                 }),
@@ -818,10 +867,10 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.set_vertex_buffer(0, self.vertex_buf.slice(..));
-            pass.set_index_buffer(self.index_buf.slice(..), wgpu::IndexFormat::Uint32);
+            pass.set_pipeline(&self.gpu.pipeline);
+            pass.set_bind_group(0, &self.gpu.bind_group, &[]);
+            pass.set_vertex_buffer(0, self.gpu.vertex_buf.slice(..));
+            pass.set_index_buffer(self.gpu.index_buf.slice(..), wgpu::IndexFormat::Uint32);
             // Only the chunks that can reach the image (exact: see `cull`).
             self.last_drawn = 0;
             for r in cull::visible_ranges(&self.chunks, world_from_camera, self.theta_clip, far_m, self.lod.as_ref()) {
@@ -835,7 +884,7 @@ impl Renderer {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("camera shading pass"),
                 color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &self.color_view,
+                    view: &self.gpu.color_view,
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
@@ -845,32 +894,32 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.shade_pipeline);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.set_bind_group(1, &self.gbuffer_bind_group, &[]);
+            pass.set_pipeline(&self.gpu.shade_pipeline);
+            pass.set_bind_group(0, &self.gpu.bind_group, &[]);
+            pass.set_bind_group(1, &self.gpu.gbuffer_bind_group, &[]);
             pass.draw(0..3, 0..1);
         }
         let (w, h) = (self.intrinsics.width, self.intrinsics.height);
         let size = wgpu::Extent3d { width: w, height: h, depth_or_array_layers: 1 };
-        for (tex, offset) in [(&self.color_tex, 0u64), (&self.depth_tex, self.depth_offset)] {
+        for (tex, offset) in [(&self.gpu.color_tex, 0u64), (&self.gpu.depth_tex, self.depth_offset)] {
             enc.copy_texture_to_buffer(
                 wgpu::TexelCopyTextureInfo { texture: tex, mip_level: 0, origin: wgpu::Origin3d::ZERO, aspect: wgpu::TextureAspect::All },
-                wgpu::TexelCopyBufferInfo { buffer: &self.readback, layout: wgpu::TexelCopyBufferLayout { offset, bytes_per_row: Some(self.color_row_bytes), rows_per_image: Some(h) } },
+                wgpu::TexelCopyBufferInfo { buffer: &self.gpu.readback, layout: wgpu::TexelCopyBufferLayout { offset, bytes_per_row: Some(self.color_row_bytes), rows_per_image: Some(h) } },
                 size,
             );
         }
-        self.queue.submit([enc.finish()]);
+        self.gpu.queue.submit([enc.finish()]);
         let slot: Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>> = Arc::new(Mutex::new(None));
         {
             let slot = slot.clone();
-            self.readback.map_async(wgpu::MapMode::Read, .., move |r| {
+            self.gpu.readback.map_async(wgpu::MapMode::Read, .., move |r| {
                 if let Ok(mut s) = slot.lock() {
                     *s = Some(r);
                 }
             });
         }
         let dev_err = |reason: String| RenderError::Device { adapter: self.adapter.to_string(), reason };
-        self.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| dev_err(format!("poll: {e}")))?;
+        self.gpu.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| dev_err(format!("poll: {e}")))?;
         let mapped = slot.lock().map_err(|_| dev_err("map slot poisoned".into()))?.take();
         match mapped {
             Some(Ok(())) => {}
@@ -881,7 +930,7 @@ impl Renderer {
         let mut rgb = Vec::with_capacity(3 * n);
         let mut depth_m = Vec::with_capacity(n);
         {
-            let view = self.readback.get_mapped_range(..).map_err(|e| dev_err(format!("read-back view: {e}")))?;
+            let view = self.gpu.readback.get_mapped_range(..).map_err(|e| dev_err(format!("read-back view: {e}")))?;
             let row = self.color_row_bytes as usize;
             for y in 0..h as usize {
                 let line = &view[y * row..y * row + 4 * w as usize];
@@ -896,7 +945,7 @@ impl Renderer {
                 }
             }
         }
-        self.readback.unmap();
+        self.gpu.readback.unmap();
         self.take_errors()?;
         Ok((rgb, depth_m))
     }
