@@ -852,9 +852,10 @@ impl Renderer {
     /// read-back of colour (RGB8) and ray depth (m, NaN = no surface).
     fn draw_and_read(&mut self, world_from_camera: &Isometry3<f64>, far_m: f64) -> Result<(Vec<u8>, Vec<f32>), RenderError> {
         let mut enc = self.gpu.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera frame") });
+        // Every target clears to zero (black; ray depth bits 0.0 = no surface).
+        let clear = |view| Some(wgpu::RenderPassColorAttachment { view, depth_slice: None, resolve_target: None, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store } });
         {
             // Geometry: ray depth clears to the bits of 0.0 (no surface), the normal to zero.
-            let clear = |view| Some(wgpu::RenderPassColorAttachment { view, depth_slice: None, resolve_target: None, ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store } });
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("camera geometry pass"),
                 color_attachments: &[clear(&self.gpu.depth_view), clear(&self.gpu.normal_view)],
@@ -883,12 +884,7 @@ impl Renderer {
             // no surface).
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("camera shading pass"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &self.gpu.color_view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
-                })],
+                color_attachments: &[clear(&self.gpu.color_view)],
                 depth_stencil_attachment: None,
                 timestamp_writes: None,
                 occlusion_query_set: None,
