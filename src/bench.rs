@@ -10,6 +10,7 @@ use endotwin_sim::rng::SimRng;
 use endotwin_sim::validate_physics::{scripted_command, PhysicsBench};
 use serde_json::{json, Value};
 
+use crate::env::{EnvOptions, TwinEnv};
 use crate::scenario::{DepthSource, Scenario};
 use crate::twin_run::{run_scenario, RunOptions};
 
@@ -22,6 +23,8 @@ pub enum Which {
     Render,
     /// Closed-loop real-time factor.
     Loop,
+    /// The Python environment's physics-only step rate (Rust side, no interpreter).
+    Env,
 }
 
 /// The physics benchmark on `scenario`'s phantom, endoscope, tendons, wheels, physics and motor
@@ -114,6 +117,7 @@ pub fn run(which: Which, scenario: &Scenario, base_dir: &Path) -> Result<Value> 
             }
             Ok(json!({ "phantom": phantom.name, "runs": out }))
         }
+        Which::Env => bench_env(scenario, base_dir, 300),
         Which::Loop => {
             let mut s = scenario.clone();
             s.goal.time_limit_s = 20.0;
@@ -135,4 +139,62 @@ pub fn run(which: Which, scenario: &Scenario, base_dir: &Path) -> Result<Value> 
             }))
         }
     }
+}
+
+/// The Gymnasium environment's step rate in physics-only mode (what `python/examples/
+/// throughput.py` measures, without the interpreter): `steps` control steps with the fixed action
+/// of that script, resetting when an episode ends. Reports the time in resets apart from the
+/// time in steps, so the step rate is not hidden by episode set-up. Wall clock (benchmark only).
+pub fn bench_env(scenario: &Scenario, base_dir: &Path, steps: usize) -> Result<Value> {
+    let opts = EnvOptions {
+        physics_only: true,
+        goal_advance_m: Some(1.0),
+        time_limit_s: Some(600.0),
+        ..EnvOptions::default()
+    };
+    let t = Instant::now();
+    let mut env = TwinEnv::new(scenario.clone(), base_dir, scenario.seed, opts)?;
+    env.reset(Some(scenario.seed))?;
+    let first_reset_s = t.elapsed().as_secs_f64();
+    let action = [0.2, -0.1, 1.0];
+    let (mut step_s, mut reset_s, mut resets, mut reasons) = (0.0, 0.0, 0usize, Vec::new());
+    let mut step_cpu_s = 0.0;
+    for _ in 0..steps {
+        let (t, c) = (Instant::now(), thread_cpu_s());
+        let o = env.step(&action)?;
+        step_s += t.elapsed().as_secs_f64();
+        step_cpu_s += thread_cpu_s() - c;
+        if o.terminated || o.truncated {
+            reasons.push(o.reason.clone());
+            let t = Instant::now();
+            env.reset(None)?;
+            reset_s += t.elapsed().as_secs_f64();
+            resets += 1;
+        }
+    }
+    Ok(json!({
+        "scenario": scenario.name,
+        "steps": steps,
+        "period_s": env.period_ns() as f64 * 1e-9,
+        "first_reset_s": first_reset_s,
+        "step_ms": 1e3 * step_s / steps as f64,
+        "steps_per_s_without_resets": steps as f64 / step_s,
+        "step_cpu_ms": 1e3 * step_cpu_s / steps as f64,
+        "steps_per_cpu_s_without_resets": steps as f64 / step_cpu_s,
+        "resets": resets,
+        "reset_ms": if resets > 0 { 1e3 * reset_s / resets as f64 } else { 0.0 },
+        "steps_per_s": steps as f64 / (step_s + reset_s),
+        "episode_ends": reasons,
+    }))
+}
+
+/// CPU time of the calling thread, s (the one-core figure when other work shares the machine).
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_THREAD_CPUTIME_ID exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }

@@ -42,16 +42,17 @@ pub const GOAL_ABS_REL: f64 = 0.10;
 pub const GOAL_FPS: f64 = 30.0;
 
 /// Resolves a path from a scenario: absolute as is; else the first that exists of the current
-/// directory, the scenario's folder and the repository root; else the current directory's.
+/// directory, the scenario's folder and the data root ([`crate::data::root`]: the repository,
+/// or an installed package's copy); else the current directory's.
 pub fn resolve(path: &Path, base_dir: &Path) -> PathBuf {
     if path.is_absolute() {
         return path.to_path_buf();
     }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let repo = crate::data::root();
     [
         PathBuf::from("."),
         base_dir.to_path_buf(),
-        repo.to_path_buf(),
+        repo,
     ]
     .iter()
     .map(|d| d.join(path))

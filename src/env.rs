@@ -210,7 +210,7 @@ pub fn builtin_scenario(name: &str) -> Option<&'static str> {
 pub fn load_scenario(spec: &str, overrides: Option<&toml::Table>) -> Result<(Scenario, PathBuf)> {
     let (text, file, base_dir) = match builtin_scenario(spec) {
         Some(t) if !Path::new(spec).exists() => {
-            let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+            let dir = crate::data::scenarios();
             (t.to_string(), dir.join(format!("{spec}.toml")), dir)
         }
         _ => {

@@ -26,6 +26,7 @@
 
 pub mod bench;
 pub mod blind;
+pub mod data;
 pub mod depth_eval;
 pub mod emulate;
 pub mod env;

@@ -318,6 +318,8 @@ enum BenchWhat {
     Render,
     /// Closed-loop real-time factor (twin + controller) at the camera rate.
     Loop,
+    /// The Python environment's physics-only control steps per second (no interpreter).
+    Env,
 }
 
 #[derive(Subcommand)]
@@ -695,6 +697,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
                     BenchWhat::Physics => endotwin::bench::Which::Physics,
                     BenchWhat::Render => endotwin::bench::Which::Render,
                     BenchWhat::Loop => endotwin::bench::Which::Loop,
+                    BenchWhat::Env => endotwin::bench::Which::Env,
                 },
                 &s,
                 &base,

@@ -8,7 +8,16 @@ The engine is the Rust library (``endotwin::env``, ``endotwin::experiment``); th
 is a thin binding.
 """
 
-from . import _endotwin
+import os as _os
+from pathlib import Path as _Path
+
+# The shipped scenarios and assets (VDEN weights, phantoms) inside the package, so an installed
+# package needs no source checkout (the Rust side reads ENDOTWIN_DATA; see src/data.rs).
+_data = _Path(__file__).resolve().parent / "data"
+if (_data / "scenarios").is_dir() and "ENDOTWIN_DATA" not in _os.environ:
+    _os.environ["ENDOTWIN_DATA"] = str(_data)
+
+from . import _endotwin  # noqa: E402
 from .env import DEFAULT_REWARD, EndotwinEnv, make
 from .navigator import Navigator, run_episode
 from .sweep import sweep

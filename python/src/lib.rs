@@ -293,7 +293,7 @@ fn experiment_options(
         depth: self::depth(depth)?,
         seed,
         scenario_dir: scenario_dir
-            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios")),
+            .unwrap_or_else(endotwin::data::scenarios),
         out,
         goal_advance_m,
         time_limit_s,

@@ -154,3 +154,17 @@ def test_reward_is_configurable_and_its_parts_add_up():
         p = info["reward_parts"]
         assert abs(r - (p["progress"] - p["force"] - p["energy"])) < 1e-12
         assert p["force"] >= 0 and p["energy"] >= 0
+
+
+def test_the_installed_package_carries_its_scenarios_and_weights():
+    # The wheel holds copies of scenarios/ and assets/ (not links into a checkout) and tells the
+    # Rust side where they are, so the package works without the checkout it was built from.
+    import os
+    from pathlib import Path
+
+    data = Path(endotwin.__file__).resolve().parent / "data"
+    assert os.environ["ENDOTWIN_DATA"] == str(data)
+    for f in ["scenarios/task1.toml", "scenarios/task2.toml", "scenarios/task3.toml",
+              "assets/vden-small-int8.onnx", "assets/vden-small.onnx"]:
+        assert (data / f).is_file(), f
+    assert "site-packages" in str(data) and not (data / "scenarios").is_symlink()
