@@ -49,15 +49,11 @@ pub fn resolve(path: &Path, base_dir: &Path) -> PathBuf {
         return path.to_path_buf();
     }
     let repo = crate::data::root();
-    [
-        PathBuf::from("."),
-        base_dir.to_path_buf(),
-        repo,
-    ]
-    .iter()
-    .map(|d| d.join(path))
-    .find(|p| p.exists())
-    .unwrap_or_else(|| path.to_path_buf())
+    [PathBuf::from("."), base_dir.to_path_buf(), repo]
+        .iter()
+        .map(|d| d.join(path))
+        .find(|p| p.exists())
+        .unwrap_or_else(|| path.to_path_buf())
 }
 
 /// The VDEN config of a scenario's `[depth]` section (library from `ORT_DYLIB_PATH`).

@@ -292,8 +292,7 @@ fn experiment_options(
         controllers,
         depth: self::depth(depth)?,
         seed,
-        scenario_dir: scenario_dir
-            .unwrap_or_else(endotwin::data::scenarios),
+        scenario_dir: scenario_dir.unwrap_or_else(endotwin::data::scenarios),
         out,
         goal_advance_m,
         time_limit_s,
