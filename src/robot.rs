@@ -891,7 +891,8 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     .context("building the FBG shape sensor from fbg.calibration")?;
     let mut nav = Navigator::new(cfg.controller.clone(), cfg.motors.limits.clone(), depth)
         .context("building the navigator")?
-        .with_shape_sensor(Box::new(sensor), cfg.endoscope.clone());
+        .with_shape_sensor(Box::new(sensor), cfg.endoscope.clone())
+        .with_stopwatch(crate::runner::wall_stopwatch());
     let mut plant = RobotPlant::connect(cfg, &cal)?;
     let period_ns = cfg.period_ns();
     let dt_s = period_ns as f64 * 1e-9;

@@ -53,6 +53,13 @@ pub enum RunError {
     Plant(#[from] PlantError),
 }
 
+/// The wall clock as the navigator's [`endotwin_controller::navigator::Stopwatch`] (it times
+/// the MPC solve for the telemetry; the controller itself reads no clock).
+pub fn wall_stopwatch() -> endotwin_controller::navigator::Stopwatch {
+    let t0 = std::time::Instant::now();
+    Box::new(move || t0.elapsed().as_secs_f64())
+}
+
 fn device_err<E: DeviceError>(e: E) -> RunError {
     RunError::Device {
         device: e.device().to_string(),

@@ -169,7 +169,8 @@ pub fn build_with(
     .context("building the FBG shape sensor from the fibre's calibration")?;
     let nav = Navigator::new(s.controller.clone(), s.motors.clone(), depth)
         .context("building the navigator")?
-        .with_shape_sensor(Box::new(sensor), model);
+        .with_shape_sensor(Box::new(sensor), model)
+        .with_stopwatch(crate::runner::wall_stopwatch());
     Ok((twin, nav))
 }
 

@@ -124,3 +124,48 @@ fn only_the_root_package_records() {
         "sanity: the root package's tree lists rerun"
     );
 }
+
+/// Source files of a folder, recursively, with their text.
+fn sources(dir: &std::path::Path, out: &mut Vec<(std::path::PathBuf, String)>) {
+    for e in std::fs::read_dir(dir).expect("read_dir").flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            sources(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push((p.clone(), std::fs::read_to_string(&p).expect("read")));
+        }
+    }
+}
+
+/// Lines of `files` that read a clock (comments excluded).
+fn clock_reads(files: &[(std::path::PathBuf, String)]) -> Vec<String> {
+    let mut hits = Vec::new();
+    for (p, text) in files {
+        for (i, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            if ["Instant::now", "SystemTime::now"]
+                .iter()
+                .any(|c| code.contains(c))
+            {
+                hits.push(format!("{}:{}: {}", p.display(), i + 1, line.trim()));
+            }
+        }
+    }
+    hits
+}
+
+#[test]
+fn the_controller_reads_no_clock() {
+    // Its commands depend on its inputs alone (the stamps it is given), on the twin and on the
+    // robot; wall-time telemetry comes from a clock the caller injects (`Navigator::with_stopwatch`).
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = Vec::new();
+    sources(&root.join("controller/src"), &mut files);
+    assert!(files.len() > 10, "sanity: the controller's sources were found");
+    let hits = clock_reads(&files);
+    assert!(hits.is_empty(), "the controller reads a clock:\n{}", hits.join("\n"));
+    // The same scan finds the runner's clock, or the check above proves nothing.
+    let mut runner = Vec::new();
+    sources(&root.join("src"), &mut runner);
+    assert!(!clock_reads(&runner).is_empty());
+}

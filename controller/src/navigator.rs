@@ -255,7 +255,14 @@ pub struct Navigator {
     /// The MPC's clarabel solver, kept between steps (not state: a restored run starts a new
     /// one).
     mpc_ws: mpc::MpcWorkspace,
+    /// The caller's monotonic clock, for the telemetry's solve time only.
+    stopwatch: Option<Stopwatch>,
 }
+
+/// A monotonic clock in seconds (any origin), injected by the caller: the controller reads no
+/// clock of its own, so its commands depend on its inputs alone, on the twin and on the robot.
+/// It only times the MPC solve for [`Telemetry::solve_time_s`].
+pub type Stopwatch = Box<dyn Fn() -> f64>;
 
 impl Navigator {
     /// Builds a navigator. The image-Jacobian networks start from
@@ -296,6 +303,7 @@ impl Navigator {
             elastic: None,
             state,
             mpc_ws: mpc::MpcWorkspace::default(),
+            stopwatch: None,
         })
     }
 
@@ -307,6 +315,13 @@ impl Navigator {
         ];
         let hi = [r.min(limits.position_max[0]), r.min(limits.position_max[1])];
         RbfBasis::new(params.neurons, params.rbf_width, lo, hi)
+    }
+
+    /// Times the MPC solve with `clock` (reported in [`Telemetry::solve_time_s`]; without a
+    /// stopwatch that field stays `None`).
+    pub fn with_stopwatch(mut self, clock: Stopwatch) -> Self {
+        self.stopwatch = Some(clock);
+        self
     }
 
     /// Attaches the FBG shape sensing and the elastic model used for energies.
@@ -693,9 +708,9 @@ impl Navigator {
                     } else {
                         Some(self.state.warm.as_slice())
                     };
-                    let t0 = std::time::Instant::now();
+                    let t0 = self.stopwatch.as_ref().map(|c| c());
                     let res = mpc::solve_with(&mut self.mpc_ws, &problem, &mp, warm, u_vl);
-                    tel.solve_time_s = Some(t0.elapsed().as_secs_f64());
+                    tel.solve_time_s = self.stopwatch.as_ref().zip(t0).map(|(c, t0)| c() - t0);
                     match res {
                         Ok(sol)
                             if sol

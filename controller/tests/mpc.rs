@@ -326,7 +326,8 @@ fn shape_navigator(
         ..params()
     };
     extra(&mut p);
-    let mut nav = navigator(p);
+    let t0 = std::time::Instant::now();
+    let mut nav = navigator(p).with_stopwatch(Box::new(move || t0.elapsed().as_secs_f64()));
     nav.set_elastic_model(elastic());
     nav
 }
