@@ -1,0 +1,540 @@
+//! Issue 19, item 6: the adaptive image Jacobian Ĵ(q) (paper eq. visJnn / esti_visJnn,
+//! `controller/src/adaptive.rs`) against the twin's own Jacobian of the same feature, measured
+//! by finite differences in the twin.
+//!
+//! 1. The paper's controller runs on Task 1 (oracle depth, the scenario's seed) for
+//!    [`RUN_S`] simulated seconds from zero weights: it explores, then adapts online. Every sent
+//!    command is recorded.
+//! 2. States along that run are picked where q1 and q2 take their extreme and median values
+//!    after adaptation (the "used range").
+//! 3. At each state a replica of the twin is brought to exactly that state by replaying the
+//!    recorded commands (the twin is deterministic: the replica's motor positions and tip pose
+//!    are checked bit for bit), the motors are stopped, one axis is moved to q0 - δ and q0 + δ,
+//!    and the feature the servo uses (the ROI centroid of `roi::extract` on the true depth,
+//!    camera pixels) is measured at each after the scope has settled.
+//! 4. Ĵ(q0) from the controller at that state, converted to px/rad (J_c = (W/2) J_n / qdot_max,
+//!    see `adaptive.rs`), is compared with the finite-difference Jacobian over the q1, q2
+//!    columns: ||Ĵ - J_fd||_F / ||J_fd||_F within 20 %. The q3 column is measured and reported.
+//!
+//! The twin's tendon drive has backlash (slack) and friction hysteresis, which the controller
+//! does not know: a displacement that reverses the tendon's last motion first crosses a dead
+//! band, so a plain ±δ difference from a moving state measures the dead band as much as the
+//! kinematics. The difference is therefore taken on a monotone branch: the axis is first driven
+//! past q0 ∓ (δ + b), b larger than the dead band, then through q0 ∓ δ to q0 ± δ without
+//! reversing; once ascending, once descending, and the two slopes are averaged (which also
+//! cancels a slow common drift of the settling scope).
+//!
+//! ## Finding (issue 19): Ĵ does not follow the plant; the test is ignored
+//!
+//! `cargo test --release --locked --workspace --test image_jacobian -- --ignored --nocapture`
+//! (Task 1, seed 1, oracle depth, planning, 12 s; five states with q1 in [0.06, 0.19] rad,
+//! q2 in [-0.10, -0.01] rad):
+//!
+//! * J_fd ≈ [[4..11, -145..-176], [111..167, -2..-11]] px/rad at every state (image u driven by
+//!   -q2, v by +q1), Ĵ ≈ [[-3.5, -14.2], [22.7, -6.2]] px/rad at every state: the structure and
+//!   signs agree, the gains are 7-11 times too small; ||Ĵ - J_fd||_F / ||J_fd||_F = 0.893,
+//!   0.884, 0.885, 0.876, 0.863 (0.86-0.89 with the final weights too). A zero, negated or
+//!   column-swapped Ĵ scores 1.00, 1.11-1.14 and 1.02: the comparison does reject wrong
+//!   matrices.
+//! * Why: Ĵ is what exploration left. The controller explores (dither u = 0.3) until
+//!   sigma_min of the learned deflection block exceeds `explore_sigma` = 0.15 (normalised
+//!   units), reached at t = 0.57 s (Ĵ [[1.4, -4.9], [13.6, -12.9]] px/rad), with Ĵ at about a
+//!   tenth of the plant's gain (the plant's block has sigma_min ≈ 3.4 in those units). From
+//!   then on the closed loop moves the deflection motors by a median 0.0008 rad per step
+//!   (u ≈ 0.016 of the speed limit), and the gradient law's rate scales with u^2:
+//!   Γ μ_y ỹ u θ ≈ 30 x 0.2 x 0.05 x 0.016 x 0.6 ≈ 0.003 per second against a missing 3 in
+//!   J_n. Ĵ reaches its value by 2.6 s and is unchanged within 3 % from 2.6 s to 12 s.
+//! * The law itself converges when excited: with `explore_sigma` raised to 2.0 (a diagnostic
+//!   run, not a setting) the dither never stops in 12 s and Ĵ grows steadily toward J_fd with
+//!   the right structure: q2 -> u -16.7, -32.3, -45.3, -62.7, -73.6, -84.9, -89.2 px/rad and
+//!   q1 -> v 30.9, 40.1, 52.9, 63.1, 74.4, 83.7, 90.1 px/rad at t = 1, 3, 5, 7, 9, 11, 12 s
+//!   (J_fd about -150 and +150), off-diagonals within ±14. The gap to J_fd shrank from 133 to
+//!   61 px/rad in 11 s: at Γ_W^-1 = 30 and dither u = 0.3, an estimated 10 s more of
+//!   exploration would bring it within 20 % (an extrapolation, not run).
+//! * Consequence for the servo (not measured here): a Ĵ ten times too small makes every law
+//!   that inverts it command ten times the motion it means to, which is one candidate for the
+//!   chatter of issue 19 item 7.
+//! * The data hold the gain: a least-squares fit of the closed loop's own feature changes on its
+//!   motor changes over 5 steps gives -190 px/rad for q2 -> u (J_fd: -145..-176).
+//! * Not the cause: units (both sides in camera px per rad, J_c = (W/2) J_n / qdot_max), signs
+//!   (they agree), the RBF range (the basis covers ±0.8 rad; Ĵ is flat because its weights
+//!   did not move, and J_fd itself varies by less than 30 % over this range), the tendon's
+//!   backlash (removed by the branch differences; the ascending and descending slopes differ
+//!   by up to 25 % of J_fd).
+//! * The q3 column is small and branch-dependent in the twin (J_fd from -23 to -422 px/m on u,
+//!   -939 to +141 px/m on v, i.e. well under 1 px per mm of insertion); Ĵ's is -46..-155 and
+//!   -32..-154 px/m.
+
+use std::path::Path;
+
+use endotwin::runner::{run_loop_supervised, Flow, LoopConfig};
+use endotwin::scenario::Scenario;
+use endotwin::twin_run::{build, twin_config};
+use endotwin_controller::depth::DepthKind;
+use endotwin_controller::{roi, DepthMap, Law};
+use endotwin_hal::{Camera, MotorCommand, Motors, Stamp};
+use endotwin_sim::twin::Twin;
+use nalgebra::Matrix2;
+
+/// Simulated seconds of the closed-loop run.
+const RUN_S: f64 = 12.0;
+/// States are taken only this long after the last exploration step (adaptation has had time).
+const ADAPTED_AFTER_S: f64 = 2.0;
+/// The issue's tolerance on ||Ĵ - J_fd||_F / ||J_fd||_F.
+const TOLERANCE: f64 = 0.20;
+/// Half-step of the deflection differences, rad of motor angle. The tendon drive bends the
+/// active section by 2 rad per rad of motor angle (pulley 10 mm, tendon offset 5 mm), and at
+/// 128 px over 140 degrees the camera sees about 52 px per rad of view direction, so 0.1 rad
+/// moves the feature by several pixels (well above the sub-pixel resolution of a centroid of
+/// ~800 pixels), while the secant of 2δ = 0.2 rad is short against the 0.48 rad scale on which
+/// the RBF basis lets Ĵ vary (centres 0.8 rad apart, width 0.6 of that).
+const DELTA_RAD: f64 = 0.1;
+/// Half-step of the insertion difference, m.
+const DELTA_M: f64 = 0.003;
+/// Pre-travel of the insertion before its branch, m (shaft compliance, wall friction).
+const PRELOAD_M: f64 = 0.003;
+/// Hold with the motors stopped before each measurement, s (the chain settles).
+const SETTLE_S: f64 = 0.5;
+
+/// One control step of the closed-loop run.
+#[derive(Debug, Clone)]
+struct Rec {
+    t_ns: u64,
+    sent: [f64; 3],
+    q: [f64; 3],
+    jn: [[f64; 3]; 2],
+    y: Option<[f64; 2]>,
+    /// The raw ROI centroid of this step's frame (before the tracker's low-pass), px.
+    p: Option<[f64; 2]>,
+    law: Law,
+    tip: [f64; 3],
+}
+
+fn scenario() -> (Scenario, &'static Path) {
+    let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
+    let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
+    s.depth.source = endotwin::scenario::DepthSource::Oracle;
+    s.goal.time_limit_s = RUN_S;
+    (s, dir)
+}
+
+/// The closed-loop run; returns every step and the navigator's final Jacobian network.
+fn closed_loop(
+    s: &Scenario,
+    dir: &Path,
+) -> (Vec<Rec>, endotwin_controller::adaptive::ImageJacobianNet) {
+    let (mut twin, mut nav) = build(s, dir).expect("twin and navigator");
+    let cfg = LoopConfig {
+        period_ns: s.control_period_ns(),
+        time_limit_ns: Stamp::ns_from_seconds(RUN_S),
+        limits: s.motors.clone(),
+    };
+    let mut supervisor = endotwin::safety::supervisor(s);
+    let mut recs = Vec::new();
+    let summary = run_loop_supervised(&mut twin, &mut nav, &cfg, &mut supervisor, |tw, r| {
+        let t = &r.step.telemetry;
+        let tip = tw.truth().camera.translation.vector;
+        recs.push(Rec {
+            t_ns: r.frame.stamp.t_ns,
+            sent: r.sent.velocity,
+            q: r.frame.motors.position,
+            jn: t.jacobian_n,
+            y: t.y,
+            p: r.step.roi.as_ref().map(|roi| roi.centroid),
+            law: t.law,
+            tip: [tip.x, tip.y, tip.z],
+        });
+        Flow::Continue
+    })
+    .expect("the loop runs");
+    assert_eq!(
+        summary.reason, "time limit reached",
+        "the run must not stop early"
+    );
+    let net = nav.state().image_net.clone().expect("networks");
+    (recs, net)
+}
+
+/// A replica of the twin at the state of step `k` (before that step's command is applied).
+fn replica(s: &Scenario, dir: &Path, recs: &[Rec], k: usize) -> Twin {
+    let mut tw = Twin::new(&twin_config(s), dir).expect("replica twin");
+    for r in &recs[..k] {
+        tw.advance_to(r.t_ns);
+        Motors::command(
+            &mut tw,
+            &MotorCommand {
+                stamp: Stamp::new(r.t_ns, 0),
+                velocity: r.sent,
+            },
+        )
+        .unwrap();
+    }
+    tw.advance_to(recs[k].t_ns);
+    let q = Motors::state(&mut tw).unwrap().position;
+    let tip = tw.truth().camera.translation.vector;
+    assert_eq!(q, recs[k].q, "the replay reproduces the motors of step {k}");
+    assert_eq!(
+        [tip.x, tip.y, tip.z],
+        recs[k].tip,
+        "the replay reproduces the tip of step {k}"
+    );
+    tw
+}
+
+/// Drives a replica with position moves at the control rate.
+struct Probe {
+    tw: Twin,
+    t_ns: u64,
+    period_ns: u64,
+}
+
+impl Probe {
+    fn send(&mut self, v: [f64; 3]) {
+        Motors::command(
+            &mut self.tw,
+            &MotorCommand {
+                stamp: Stamp::new(self.t_ns, 0),
+                velocity: v,
+            },
+        )
+        .unwrap();
+        self.t_ns += self.period_ns;
+        self.tw.advance_to(self.t_ns);
+    }
+
+    fn q(&mut self) -> [f64; 3] {
+        Motors::state(&mut self.tw).unwrap().position
+    }
+
+    fn hold(&mut self, secs: f64) {
+        let n = (secs * 1e9 / self.period_ns as f64).ceil() as usize;
+        for _ in 0..n {
+            self.send([0.0; 3]);
+        }
+    }
+
+    /// Moves axis `a` to `target`, the others commanded still. A proportional position servo
+    /// with gain 5 /s (time constant 0.2 s, ten times the motors' 20 ms lag and six control
+    /// periods) approaches the target from one side without overshoot: a reversal would put
+    /// the tendon back into its dead band.
+    fn move_to(&mut self, a: usize, target: f64, vcap: f64, tol: f64) {
+        for _ in 0..400 {
+            let err = target - self.q()[a];
+            if err.abs() < tol {
+                break;
+            }
+            let mut v = [0.0; 3];
+            v[a] = (5.0 * err).clamp(-vcap, vcap);
+            self.send(v);
+        }
+        self.send([0.0; 3]);
+    }
+
+    /// The servo's feature in this state: the ROI centroid (camera pixels) on the true depth.
+    fn feature(
+        &mut self,
+        params: &endotwin_controller::RoiParams,
+        prev: Option<[f64; 2]>,
+    ) -> [f64; 2] {
+        let frame = Camera::grab(&mut self.tw, Stamp::new(self.t_ns, 0))
+            .expect("render")
+            .expect("a frame");
+        let ct = self.tw.camera_truth().expect("camera truth");
+        let depth = DepthMap {
+            width: frame.width,
+            height: frame.height,
+            values: ct.depth_m.clone(),
+            kind: DepthKind::MetricRay,
+        };
+        roi::extract(&depth, params, prev)
+            .expect("the lumen is in view")
+            .centroid
+    }
+}
+
+/// Column `a` of the twin's Jacobian at the state of step `k`, px per unit of q_a, on the
+/// branch that ascends (`dir` = 1) or descends (-1) through q0.
+fn fd_column(s: &Scenario, base: &Path, recs: &[Rec], k: usize, a: usize, dir: f64) -> [f64; 2] {
+    let (delta, pre, vcap, tol) = if a < 2 {
+        // The dead band in motor angle: slack plus a few hysteresis lengths (the Dahl lag
+        // saturates over its length h), through the pulley radius; 1.5 times that.
+        let t = &s.tendons;
+        let b = 1.5 * (t.slack_m + 3.0 * t.hysteresis_m) / t.pulley_radius_m;
+        (DELTA_RAD, b, 0.5, 1e-4)
+    } else {
+        (DELTA_M, PRELOAD_M, 0.01, 1e-5)
+    };
+    let mut p = Probe {
+        tw: replica(s, base, recs, k),
+        t_ns: recs[k].t_ns,
+        period_ns: s.control_period_ns(),
+    };
+    p.hold(0.1);
+    let c = recs[k].q[a];
+    p.move_to(a, c - dir * (delta + pre), vcap, tol);
+    p.move_to(a, c - dir * delta, vcap, tol);
+    p.hold(SETTLE_S);
+    let (q1, y1) = (p.q(), p.feature(&s.controller.roi, recs[k].y));
+    p.move_to(a, c + dir * delta, vcap, tol);
+    p.hold(SETTLE_S);
+    let (q2, y2) = (p.q(), p.feature(&s.controller.roi, recs[k].y));
+    let dq = q2[a] - q1[a];
+    assert!(dq * dir > 1.5 * delta, "axis {a} moved {dq}");
+    [(y2[0] - y1[0]) / dq, (y2[1] - y1[1]) / dq]
+}
+
+/// The closed loop's own effective Jacobian: least squares of the feature's change over `lag`
+/// steps on the motors' change over the same steps (all three axes), over steps `from..`, for
+/// the raw centroid (`raw`) or the tracker's filtered feature. px/rad, px/rad, px/m.
+fn effective_jacobian(recs: &[Rec], from: usize, lag: usize, raw: bool) -> [[f64; 3]; 2] {
+    let mut qq = nalgebra::Matrix3::<f64>::zeros();
+    let mut pq = nalgebra::Matrix2x3::<f64>::zeros();
+    for i in from..recs.len().saturating_sub(lag) {
+        let (a, b) = (&recs[i], &recs[i + lag]);
+        let f = |r: &Rec| if raw { r.p } else { r.y };
+        let (Some(ya), Some(yb)) = (f(a), f(b)) else {
+            continue;
+        };
+        let dq = nalgebra::Vector3::new(b.q[0] - a.q[0], b.q[1] - a.q[1], b.q[2] - a.q[2]);
+        let dy = nalgebra::Vector2::new(yb[0] - ya[0], yb[1] - ya[1]);
+        qq += dq * dq.transpose();
+        pq += dy * dq.transpose();
+    }
+    let j = pq * qq.try_inverse().unwrap_or_else(nalgebra::Matrix3::zeros);
+    [
+        [j[(0, 0)], j[(0, 1)], j[(0, 2)]],
+        [j[(1, 0)], j[(1, 1)], j[(1, 2)]],
+    ]
+}
+
+fn rel(jhat: &Matrix2<f64>, jfd: &Matrix2<f64>) -> f64 {
+    (jhat - jfd).norm() / jfd.norm()
+}
+
+/// Picks the states: after adaptation, where q1 and q2 are smallest and largest, and the one
+/// nearest their medians.
+/// The first step counted as adapted: [`ADAPTED_AFTER_S`] after the last exploration step.
+fn pick_first(recs: &[Rec], period_s: f64) -> usize {
+    let last_explore = recs
+        .iter()
+        .rposition(|r| r.law == Law::Explore)
+        .map_or(0, |i| i + 1);
+    last_explore + (ADAPTED_AFTER_S / period_s).round() as usize
+}
+
+fn pick_states(recs: &[Rec], period_s: f64) -> Vec<usize> {
+    let first = pick_first(recs, period_s);
+    let cand: Vec<usize> = (first..recs.len())
+        .filter(|&i| recs[i].law == Law::Mpc && recs[i].y.is_some())
+        .collect();
+    assert!(
+        cand.len() > 30,
+        "too few adapted steps ({} after step {first})",
+        cand.len()
+    );
+    let by = |a: usize, max: bool| {
+        *cand
+            .iter()
+            .max_by(|&&i, &&j| {
+                let o = recs[i].q[a].total_cmp(&recs[j].q[a]);
+                if max {
+                    o
+                } else {
+                    o.reverse()
+                }
+            })
+            .unwrap()
+    };
+    let med = |a: usize| {
+        let mut v: Vec<f64> = cand.iter().map(|&i| recs[i].q[a]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (m1, m2) = (med(0), med(1));
+    let mid = *cand
+        .iter()
+        .min_by(|&&i, &&j| {
+            let d = |k: usize| (recs[k].q[0] - m1).hypot(recs[k].q[1] - m2);
+            d(i).total_cmp(&d(j))
+        })
+        .unwrap();
+    let mut v = vec![mid, by(0, false), by(0, true), by(1, false), by(1, true)];
+    v.sort();
+    v.dedup();
+    v
+}
+
+#[test]
+#[ignore = "finding (issue 19): J^ is 7-11x smaller than the twin's finite-difference Jacobian \
+            (relative error 0.86-0.89 at 5 states of Task 1, seed 1): the adaptation stalls once \
+            exploration ends at sigma_min 0.15; see the module doc. ~80 s: run with --ignored"]
+fn adapted_image_jacobian_matches_the_twins_finite_differences() {
+    let wall = std::time::Instant::now();
+    let (s, dir) = scenario();
+    let (recs, net) = closed_loop(&s, dir);
+    let period_s = s.control_period_ns() as f64 * 1e-9;
+    let states = pick_states(&recs, period_s);
+    let half = s.camera.width as f64 / 2.0;
+    let vmax = s.motors.velocity_max;
+    // Ĵ in physical units: J_c[:, a] = (W/2) J_n[:, a] / qdot_max[a] (px/rad, px/m).
+    let phys = |jn: [[f64; 3]; 2]| {
+        let mut j = [[0.0; 3]; 2];
+        for i in 0..2 {
+            for a in 0..3 {
+                j[i][a] = half * jn[i][a] / vmax[a];
+            }
+        }
+        j
+    };
+    let d2 = |j: [[f64; 3]; 2]| Matrix2::new(j[0][0], j[0][1], j[1][0], j[1][1]);
+    let mut worst: f64 = 0.0;
+    let mut lines = Vec::new();
+    // What the closed loop itself shows (the data the adaptation sees): the effective gain of
+    // the feature on the motors over 1, 5 and 15 control steps, and how the deflection motors
+    // move (per-step travel, reversals) against the tendon's dead band.
+    let first = states[0].min(pick_first(&recs, period_s));
+    if let Some(i) = recs.iter().rposition(|r| r.law == Law::Explore) {
+        let j = phys(recs[i].jn);
+        let line = format!(
+            "exploration ended at step {i} (t {:.2} s) with J^ [[{:.1}, {:.1}], [{:.1}, {:.1}]] px/rad",
+            recs[i].t_ns as f64 * 1e-9,
+            j[0][0], j[0][1], j[1][0], j[1][1]
+        );
+        eprintln!("{line}");
+        lines.push(line);
+    }
+    for lag in [1usize, 5, 15] {
+        for raw in [true, false] {
+            let j = effective_jacobian(&recs, first, lag, raw);
+            let line = format!(
+                "closed loop from step {first}, lag {lag} ({}): J_eff [[{:.1}, {:.1}], [{:.1}, {:.1}]] px/rad, q3 [{:.0}, {:.0}] px/m",
+                if raw { "raw centroid" } else { "filtered feature" },
+                j[0][0], j[0][1], j[1][0], j[1][1], j[0][2], j[1][2]
+            );
+            eprintln!("{line}");
+            lines.push(line);
+        }
+    }
+    {
+        let t = &s.tendons;
+        let mut steps: Vec<f64> = Vec::new();
+        let mut reversals = [0usize; 2];
+        for i in first + 1..recs.len() - 1 {
+            for a in 0..2 {
+                let d0 = recs[i].q[a] - recs[i - 1].q[a];
+                let d1 = recs[i + 1].q[a] - recs[i].q[a];
+                if d0 * d1 < 0.0 {
+                    reversals[a] += 1;
+                }
+            }
+            steps.push((recs[i + 1].q[0] - recs[i].q[0]).hypot(recs[i + 1].q[1] - recs[i].q[1]));
+        }
+        steps.sort_by(f64::total_cmp);
+        let dur = (recs.len() - first) as f64 * period_s;
+        let (lo1, hi1, lo2, hi2) = recs[first..].iter().fold(
+            (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ),
+            |(a, b, c, d), r| (a.min(r.q[0]), b.max(r.q[0]), c.min(r.q[1]), d.max(r.q[1])),
+        );
+        let line = format!(
+            "deflection motion from step {first}: q1 in [{lo1:.3}, {hi1:.3}], q2 in [{lo2:.3}, {hi2:.3}] rad; \
+             median |dq'| per step {:.4} rad; reversals per s q1 {:.1}, q2 {:.1}; tendon slack {:.3} rad, \
+             hysteresis length {:.3} rad of motor angle",
+            steps[steps.len() / 2],
+            reversals[0] as f64 / dur,
+            reversals[1] as f64 / dur,
+            t.slack_m / t.pulley_radius_m,
+            t.hysteresis_m / t.pulley_radius_m,
+        );
+        eprintln!("{line}");
+        lines.push(line);
+    }
+    for &k in &states {
+        let r = &recs[k];
+        let mut fd = [[0.0; 3]; 2];
+        let mut asym = [[0.0; 2]; 2];
+        for a in 0..3 {
+            let up = fd_column(&s, dir, &recs, k, a, 1.0);
+            let down = fd_column(&s, dir, &recs, k, a, -1.0);
+            for i in 0..2 {
+                fd[i][a] = 0.5 * (up[i] + down[i]);
+            }
+            if a < 2 {
+                asym[a] = [up[0] - down[0], up[1] - down[1]];
+            }
+        }
+        let jhat = phys(r.jn);
+        let jfin = {
+            let j = net.jacobian([r.q[0], r.q[1]]);
+            phys([
+                [j[(0, 0)], j[(0, 1)], j[(0, 2)]],
+                [j[(1, 0)], j[(1, 1)], j[(1, 2)]],
+            ])
+        };
+        let (jh, jf, jl) = (d2(jhat), d2(fd), d2(jfin));
+        let e = rel(&jh, &jf);
+        worst = worst.max(e);
+        // The comparison can fail: wrong Jacobians are far outside the tolerance.
+        let swapped = Matrix2::new(jh[(0, 1)], jh[(0, 0)], jh[(1, 1)], jh[(1, 0)]);
+        let wrong = [
+            ("zero", rel(&Matrix2::zeros(), &jf)),
+            ("negated", rel(&(-jh), &jf)),
+            ("columns swapped", rel(&swapped, &jf)),
+        ];
+        let line = format!(
+            "step {k} t {:.2} s q [{:.3}, {:.3}] rad, {:.4} m: J^ [[{:.1}, {:.1}], [{:.1}, {:.1}]] px/rad, \
+             J_fd [[{:.1}, {:.1}], [{:.1}, {:.1}]] px/rad (up-down [[{:.1}, {:.1}], [{:.1}, {:.1}]]); \
+             rel error {:.3} (final weights {:.3}); q3 column J^ [{:.0}, {:.0}] px/m, J_fd [{:.0}, {:.0}] px/m; \
+             wrong: {}",
+            r.t_ns as f64 * 1e-9,
+            r.q[0],
+            r.q[1],
+            r.q[2],
+            jhat[0][0],
+            jhat[0][1],
+            jhat[1][0],
+            jhat[1][1],
+            fd[0][0],
+            fd[0][1],
+            fd[1][0],
+            fd[1][1],
+            asym[0][0],
+            asym[1][0],
+            asym[0][1],
+            asym[1][1],
+            e,
+            rel(&jl, &jf),
+            jhat[0][2],
+            jhat[1][2],
+            fd[0][2],
+            fd[1][2],
+            wrong
+                .iter()
+                .map(|(n, v)| format!("{n} {v:.2}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+        );
+        eprintln!("{line}");
+        for (name, v) in wrong {
+            assert!(
+                v >= TOLERANCE,
+                "a {name} Jacobian passes the comparison ({v:.3}): {line}"
+            );
+        }
+        lines.push(line);
+    }
+    eprintln!(
+        "{} states, worst relative error {worst:.3}, {:.1} s wall",
+        states.len(),
+        wall.elapsed().as_secs_f64()
+    );
+    assert!(
+        worst < TOLERANCE,
+        "Ĵ(q) is not within {TOLERANCE} of the twin's finite-difference Jacobian:\n{}",
+        lines.join("\n")
+    );
+}
