@@ -262,7 +262,12 @@ impl Default for NavigatorParams {
             mu_c: 1.0,
             insertion: InsertionPolicy::default(),
             centroid_gain: 1.0,
-            centroid_jacobian: [[0.0, 1.0], [1.0, 0.0]],
+            // The twin's calibration (Task 1, tests/image_jacobian.rs: finite differences of the
+            // ROI centroid, mean of 5 states): du/dq2 = -156 px/rad, dv/dq1 = +147 px/rad, the
+            // cross terms under 8 %; normalised by q'max / (W/2) = 1.5 / 64. The former
+            // [[0, 1], [1, 0]] had u's sign wrong (positive feedback on u: the tip went to the
+            // wall within 1.1 s). A robot calibrates its own the same way.
+            centroid_jacobian: [[0.0, -3.7], [3.4, 0.0]],
             blind_straighten_gain: 2.0,
             initial_jacobian: None,
             rbf_width: 0.6,
