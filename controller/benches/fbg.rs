@@ -2,6 +2,7 @@
 //! (central core + 3 outer cores at 35 um, 50 turns/m, 100 gratings over 1 m, 1 pm noise).
 //! Prints one JSON object. Run with `cargo bench -p endotwin-controller --bench fbg`.
 
+use std::f64::consts::TAU;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -65,7 +66,7 @@ fn main() {
         .map(|k| {
             let mut w = Vec::with_capacity(4 * n_g);
             for &s in &cal.grating_s_m {
-                let (k1, k2, tau) = (3.0 * (6.283 * s).sin(), 1.5 * (12.566 * s).sin(), 1.0);
+                let (k1, k2, tau) = (3.0 * (TAU * s).sin(), 1.5 * (2.0 * TAU * s).sin(), 1.0);
                 for c in &cores {
                     let th = c.angle_rad + spin * s;
                     let r = c.radius_m;
