@@ -1023,7 +1023,9 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         // Hysteresis: insertion resumes below 90 % of the stop-insertion energy.
         if energy > safety.stop_insertion_energy_j {
             p.inhibit.energy = true;
-        } else if !(energy > 0.9 * safety.stop_insertion_energy_j) {
+        } else if energy.partial_cmp(&(0.9 * safety.stop_insertion_energy_j))
+            != Some(std::cmp::Ordering::Greater)
+        {
             p.inhibit.energy = false;
         }
         if lost_s > safety.lost_lumen_timeout_s {

@@ -7,6 +7,7 @@
 //! clock's overrun policy and the safety supervisor's limits. See
 //! `config/robot.example.toml`.
 
+use std::cmp::Ordering;
 use std::path::{Path, PathBuf};
 
 use endotwin_controller::fbg::FbgFilterParams;
@@ -457,7 +458,7 @@ impl RobotConfig {
                 return f(name, format!("must be positive and finite, got {v}"));
             }
         }
-        if !(self.clock.time_scale <= 1.0) {
+        if self.clock.time_scale.is_nan() || self.clock.time_scale > 1.0 {
             return f(
                 "clock.time_scale",
                 format!(
@@ -534,7 +535,7 @@ impl RobotConfig {
         }
         let l = &self.motors.limits;
         for i in 0..3 {
-            if !(l.position_min[i] < l.position_max[i]) {
+            if l.position_min[i].partial_cmp(&l.position_max[i]) != Some(Ordering::Less) {
                 return f(
                     "motors.limits.position_min",
                     format!("axis {}: position_min must be below position_max", i + 1),

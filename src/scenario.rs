@@ -5,6 +5,7 @@
 //! [`Scenario::load`] reports one error naming the file, the line and the field.
 //! [`Scenario::defaults_toml`] writes every default back out, commented.
 
+use std::cmp::Ordering;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -404,7 +405,7 @@ impl Scenario {
             endotwin_controller::roi::validate_fov_mask(frac)
                 .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
         }
-        if !(self.camera.fov_deg < 200.0) {
+        if self.camera.fov_deg.is_nan() || self.camera.fov_deg >= 200.0 {
             return f(
                 "camera.fov_deg",
                 "the equidistant fisheye supports up to 200 degrees".into(),
@@ -416,7 +417,7 @@ impl Scenario {
                 format!("must be 3 or 6, got {}", self.fbg.outer_cores),
             );
         }
-        if !(self.fbg.noise_pm >= 0.0) {
+        if self.fbg.noise_pm.is_nan() || self.fbg.noise_pm < 0.0 {
             return f("fbg.noise_pm", "must be non-negative".into());
         }
         let period = 1.0 / self.camera.fps;
@@ -429,7 +430,7 @@ impl Scenario {
         }
         for i in 0..3 {
             let m = &self.motors;
-            if !(m.position_min[i] < m.position_max[i]) {
+            if m.position_min[i].partial_cmp(&m.position_max[i]) != Some(Ordering::Less) {
                 return f(
                     "motors.position_min",
                     format!("axis {}: position_min must be below position_max", i + 1),

@@ -132,7 +132,7 @@ pub struct ShaftLoop {
 /// of `window_m` turns by at least `min_turn_rad`; overlapping windows merge into one loop.
 pub fn find_loops(points: &[[f64; 3]], params: &LoopParams) -> Vec<ShaftLoop> {
     let n = points.len();
-    if n < 3 || !(params.window_m > 0.0) {
+    if n < 3 || params.window_m.is_nan() || params.window_m <= 0.0 {
         return Vec::new();
     }
     let mut s = vec![0.0; n];

@@ -391,7 +391,7 @@ pub fn solve_with(
         && p.dt_s.is_finite()
         && p.u3_ref.is_finite()
         && p.u3_max.is_finite();
-    if !finite || !(p.dt_s > 0.0) {
+    if !finite || p.dt_s <= 0.0 {
         return Err(MpcError::Input(
             "non-finite state or non-positive dt".into(),
         ));

@@ -86,7 +86,7 @@ impl RoiParams {
                 self.smoothing
             ));
         }
-        if !(self.jump_fraction > 0.0) {
+        if self.jump_fraction.is_nan() || self.jump_fraction <= 0.0 {
             return Err("controller.roi.jump_fraction must be positive".into());
         }
         if !self.desired.iter().all(|d| (0.0..=1.0).contains(d)) {
@@ -180,7 +180,8 @@ pub fn extract(depth: &DepthMap, params: &RoiParams, prev: Option<[f64; 2]>) -> 
     };
     let (threshold, lo, hi) = deep_threshold(values, params.deep_fraction)?;
     let range = hi - lo;
-    if !(range > 0.0)
+    if range.is_nan()
+        || range <= 0.0
         || ((hi - threshold) as f64) < 0.0
         || (((threshold - lo) / range) as f64) < params.min_contrast
     {

@@ -57,10 +57,10 @@ impl ShapeProfile {
     /// than two cells. Non-finite values are read as 0.
     pub fn from_estimate(est: &ShapeEstimate, elastic: &ElasticModel, ds_m: f64) -> Option<Self> {
         let n = est.s_m.len();
-        if n < 2 || est.kappa.len() != n || est.tau.len() != n || !(ds_m > 0.0) {
+        if n < 2 || est.kappa.len() != n || est.tau.len() != n || ds_m.is_nan() || ds_m <= 0.0 {
             return None;
         }
-        if est.s_m.windows(2).any(|w| !(w[1] > w[0])) || !est.s_m.iter().all(|s| s.is_finite()) {
+        if est.s_m.windows(2).any(|w| w[1] <= w[0]) || !est.s_m.iter().all(|s| s.is_finite()) {
             return None;
         }
         let s0 = est.s_m[0];

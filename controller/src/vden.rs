@@ -149,7 +149,7 @@ impl ModelCard {
             .normalisation
             .std
             .iter()
-            .any(|s| !(s.abs() > 0.0))
+            .any(|s| s.is_nan() || *s == 0.0)
         {
             return Err(DepthError::Model(format!(
                 "{}: input.normalisation.std must be non-zero",

@@ -68,7 +68,7 @@ impl FbgCalibration {
         if self.grating_s_m.len() < 2 {
             return Err("fbg calibration: grating_s_m: need at least 2 gratings".into());
         }
-        if self.grating_s_m.windows(2).any(|w| !(w[1] > w[0]))
+        if self.grating_s_m.windows(2).any(|w| w[1] <= w[0])
             || self.grating_s_m.iter().any(|s| !s.is_finite())
         {
             return Err(

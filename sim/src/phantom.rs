@@ -363,13 +363,13 @@ impl Phantom {
                 message: "needs at least 2 points".into(),
             });
         }
-        if !(cfg.radius_m > 0.0) {
+        if cfg.radius_m.is_nan() || cfg.radius_m <= 0.0 {
             return Err(PhantomError::InvalidParameter {
                 field: "radius_m",
                 message: format!("must be > 0, got {}", cfg.radius_m),
             });
         }
-        if !(cfg.ring_spacing_m > 0.0) {
+        if cfg.ring_spacing_m.is_nan() || cfg.ring_spacing_m <= 0.0 {
             return Err(PhantomError::InvalidParameter {
                 field: "ring_spacing_m",
                 message: "must be > 0".into(),
@@ -390,7 +390,7 @@ impl Phantom {
         let pts = spline_resample(&cfg.centreline, cfg.ring_spacing_m.min(0.004));
         let cl0 = Centreline::from_points(pts, Vec::new());
         let radii: Vec<f64> = cl0.s_m.iter().map(|&s| radius_profile(cfg, s)).collect();
-        if radii.iter().any(|r| !(*r > 0.0)) {
+        if radii.iter().any(|r| r.is_nan() || *r <= 0.0) {
             return Err(PhantomError::InvalidParameter {
                 field: "folds.height_m",
                 message: "folds close the lumen".into(),

@@ -16,7 +16,7 @@ pub fn energy(kappa: &[[f64; 2]], tau: &[f64], s: &[f64], model: &ElasticModel) 
     let mut e = ElasticEnergy::default();
     for i in 1..n {
         let h = s[i] - s[i - 1];
-        if !(h > 0.0) || !h.is_finite() {
+        if !h.is_finite() || h <= 0.0 {
             continue;
         }
         let ei = model.bending_stiffness(0.5 * (s[i] + s[i - 1]));

@@ -261,7 +261,8 @@ fn scaled_inverse4(n: &Matrix4<f64>) -> Option<Matrix4<f64>> {
     }
     let dm = Matrix4::from_diagonal(&d);
     let ns = dm * n * dm;
-    if !(ns.determinant() > 1e-9) {
+    let det = ns.determinant();
+    if det.is_nan() || det <= 1e-9 {
         return None;
     }
     ns.cholesky().map(|c| dm * c.inverse() * dm)
@@ -280,7 +281,8 @@ fn scaled_inverse3(n: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     }
     let dm = Matrix3::from_diagonal(&d);
     let ns = dm * n * dm;
-    if !(ns.determinant() > 1e-9) {
+    let det = ns.determinant();
+    if det.is_nan() || det <= 1e-9 {
         return None;
     }
     ns.cholesky().map(|c| dm * c.inverse() * dm)
@@ -342,7 +344,8 @@ impl FbgShapeSensor {
                 cal.active_length_m,
             ),
         ] {
-            if !((m - c).abs() <= 1e-9 * c.abs().max(1.0)) {
+            let err = (m - c).abs();
+            if err.is_nan() || err > 1e-9 * c.abs().max(1.0) {
                 return Err(FbgError::ModelMismatch {
                     field,
                     model: m,

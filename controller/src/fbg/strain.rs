@@ -65,7 +65,7 @@ pub fn core_coefficients(radius_m: f64, angle_rad: f64, spin_rad_per_m: f64, s_m
 pub fn torsion_from_linear(tau_lin: f64, spin_rad_per_m: f64) -> f64 {
     let w = spin_rad_per_m;
     let rad = w * w + 2.0 * w * tau_lin;
-    if w == 0.0 || !(rad > 0.0) || !rad.is_finite() {
+    if w == 0.0 || !rad.is_finite() || rad <= 0.0 {
         return tau_lin;
     }
     -w + w.signum() * rad.sqrt()

@@ -383,7 +383,7 @@ impl ScopeBody {
                 format!("must be within 4..=1000, got {}", scope.links),
             ));
         }
-        if !(scope.diameter_m > 0.0) {
+        if scope.diameter_m.is_nan() || scope.diameter_m <= 0.0 {
             return Err(cfg_err("endoscope.diameter_m", "must be > 0"));
         }
         for (f, v) in [
@@ -408,7 +408,7 @@ impl ScopeBody {
                 return Err(cfg_err(f, format!("must be > 0, got {v}")));
             }
         }
-        if !(scope.damping_ratio >= 0.0) {
+        if scope.damping_ratio.is_nan() || scope.damping_ratio < 0.0 {
             return Err(cfg_err("endoscope.damping_ratio", "must be >= 0"));
         }
         if !(scope.initial_insertion_m >= 0.0 && scope.initial_insertion_m <= length) {

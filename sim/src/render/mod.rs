@@ -1128,7 +1128,8 @@ impl Renderer {
         let far = self.far_cull_m;
         let (mut rgb, mut depth_m) = self.draw_and_read(world_from_camera, far)?;
         let mut deepest = deepest_m(&depth_m);
-        if far < FAR_M && !(deepest * DISTANCE_CULL_MARGIN + DISTANCE_CULL_SLACK_M <= far) {
+        let needed_m = deepest * DISTANCE_CULL_MARGIN + DISTANCE_CULL_SLACK_M;
+        if far < FAR_M && (needed_m.is_nan() || needed_m > far) {
             (rgb, depth_m) = self.draw_and_read(world_from_camera, FAR_M)?;
             deepest = deepest_m(&depth_m);
             self.redraws += 1;

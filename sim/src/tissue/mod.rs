@@ -367,7 +367,7 @@ impl Colon {
     fn node_at(&self, s: f64) -> (usize, f64) {
         let m = self.node_s.len() - 1;
         let h = self.node_s[m] / m.max(1) as f64;
-        if !(h > 0.0) {
+        if h.is_nan() || h <= 0.0 {
             return (0, 0.0);
         }
         let x = (s / h).clamp(0.0, m as f64);
@@ -503,7 +503,7 @@ impl Colon {
                 normal = tan;
             }
         }
-        if !(depth > 0.0) {
+        if depth.is_nan() || depth <= 0.0 {
             return None;
         }
         // Angle bin in the rest frame (the displacement field translates the rings).
