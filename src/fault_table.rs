@@ -171,8 +171,8 @@ pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -
             row.limit_broken = true;
         }
         let tol = 1e-9;
-        for i in 0..3 {
-            if cmd[i].abs() > lim.motors.velocity_max[i] * (1.0 + tol) {
+        for (i, c) in cmd.iter().enumerate() {
+            if c.abs() > lim.motors.velocity_max[i] * (1.0 + tol) {
                 row.limit_broken = true;
             }
         }

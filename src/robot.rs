@@ -533,7 +533,7 @@ impl Motors for RobotPlant {
                 .map(|p| (self.t_now.t_ns.saturating_sub(p.t_ns)) as f64 * 1e-9)
                 .unwrap_or(0.0);
             let mut q = self.q_hat.unwrap_or(st.position);
-            for k in 0..3 {
+            for (k, qk) in q.iter_mut().enumerate() {
                 let half = 0.5
                     * endotwin_hal::drivers::dynamixel::units::RAD_PER_TICK
                     * if k == 2 {
@@ -541,10 +541,10 @@ impl Motors for RobotPlant {
                     } else {
                         1.0
                     };
-                q[k] = if st.faults[k].no_response {
-                    q[k] + self.last_sent[k] * dt
+                *qk = if st.faults[k].no_response {
+                    *qk + self.last_sent[k] * dt
                 } else {
-                    interpolate_tick(q[k], self.last_sent[k], dt, st.position[k], half)
+                    interpolate_tick(*qk, self.last_sent[k], dt, st.position[k], half)
                 };
             }
             self.q_hat = Some(q);
@@ -605,12 +605,12 @@ impl RobotPlant {
         // Sigma-delta quantisation to the servos' velocity resolution (0.229 rpm): the
         // rounding residual is carried to the next step, so the mean velocity is exact and a
         // small command is not lost in the dead band of the rounding.
-        for k in 0..3 {
+        for (k, vk) in v.iter_mut().enumerate() {
             let sent = sigma_delta(
-                self.units.velocity_units(k, v[k]),
+                self.units.velocity_units(k, *vk),
                 &mut self.residual_units[k],
             );
-            v[k] = self.units.velocity(k, sent);
+            *vk = self.units.velocity(k, sent);
         }
         self.motors
             .command(&MotorCommand {

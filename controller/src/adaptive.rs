@@ -134,11 +134,11 @@ impl ImageJacobianNet {
         let xi = self.neurons();
         for i in 0..2 {
             let s = g.gamma_inv * (g.mu_e * e_n[i] + g.mu_y * flow_err_n[i]) * dt;
-            for a in 0..3 {
-                for j in 0..xi {
+            for (a, &ua) in u.iter().enumerate() {
+                for (j, &tj) in theta.iter().enumerate() {
                     let k = a * xi + j;
-                    self.weights[i][k] += s * u[a] * theta[j]
-                        - g.leak * dt * (self.weights[i][k] - self.initial[i][k]);
+                    self.weights[i][k] +=
+                        s * ua * tj - g.leak * dt * (self.weights[i][k] - self.initial[i][k]);
                 }
             }
         }

@@ -249,10 +249,10 @@ impl ShapeJacobianNet {
         let xi = theta.len();
         for (r, fe) in flow_err.iter().enumerate() {
             let s = g.gamma_inv * g.mu_y * fe * dt;
-            for a in 0..2 {
+            for (a, &ua) in u.iter().enumerate() {
                 for (j, t) in theta.iter().enumerate() {
                     let k = (r * 2 + a) * xi + j;
-                    self.weights[k] += s * u[a] * t - g.leak * dt * self.weights[k];
+                    self.weights[k] += s * ua * t - g.leak * dt * self.weights[k];
                 }
             }
         }

@@ -713,11 +713,11 @@ impl Supervisor {
 
         // Axes not following their command (stall, latency).
         if let (Some(m), Some(dq)) = (self.state.last_good_motors.clone(), self.state.motion) {
-            for i in 0..3 {
+            for (i, &dqi) in dq.iter().enumerate() {
                 let c = self.state.last_cmd[i];
                 let commanded = c.abs() > 0.05 * lim.motors.velocity_max[i];
                 let moving = (m.velocity[i] * c.signum() > 0.1 * c.abs())
-                    || (dq[i] * c.signum() > 0.1 * c.abs() * dt_s);
+                    || (dqi * c.signum() > 0.1 * c.abs() * dt_s);
                 if commanded && !moving {
                     self.state.not_following_s[i] += dt_s;
                 } else {
@@ -753,13 +753,13 @@ impl Supervisor {
                 stop_insertion = true;
             }
         }
-        for i in 0..2 {
-            if q[i].abs() > lim.max_deflection_rad + 0.05 {
+        for (i, &qi) in q.iter().enumerate().take(2) {
+            if qi.abs() > lim.max_deflection_rad + 0.05 {
                 self.detect(Detection::Deflection);
                 self.halt(format!(
                     "deflection q{} = {:.3} rad outside the range +-{:.3} rad",
                     i + 1,
-                    q[i],
+                    qi,
                     lim.max_deflection_rad
                 ));
             }

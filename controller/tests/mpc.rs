@@ -144,8 +144,8 @@ fn every_solution_satisfies_insertion_and_limits() {
         let net = image_net(j);
         // Positions anywhere inside, often close to a limit.
         let mut q = [0.0; 3];
-        for a in 0..3 {
-            q[a] = match case % 3 {
+        for (a, qa) in q.iter_mut().enumerate() {
+            *qa = match case % 3 {
                 0 => rng.range(l.position_min[a], l.position_max[a]),
                 1 => l.position_max[a] - rng.range(0.0, 0.02),
                 _ => l.position_min[a] + rng.range(0.0, 0.02),

@@ -92,8 +92,8 @@ impl Plant {
     /// Moves the motors over `dt_s` at `qdot` (ideal motors, within their limits).
     pub fn advance(&mut self, qdot: [f64; 3], dt_s: f64) {
         let l = limits();
-        for a in 0..3 {
-            self.q[a] = (self.q[a] + qdot[a] * dt_s).clamp(l.position_min[a], l.position_max[a]);
+        for (a, &qd) in qdot.iter().enumerate() {
+            self.q[a] = (self.q[a] + qd * dt_s).clamp(l.position_min[a], l.position_max[a]);
         }
         self.t_ns += (dt_s * 1e9).round() as u64;
     }

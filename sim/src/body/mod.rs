@@ -582,16 +582,16 @@ impl ScopeBody {
             [0.0; 3]
         };
         let held = self.motors.position;
-        for i in 0..3 {
-            if self.stalled[i] {
-                cmd[i] = 0.0;
+        for (c, &stalled) in cmd.iter_mut().zip(&self.stalled) {
+            if stalled {
+                *c = 0.0;
             }
         }
         self.motors.step(cmd, self.dt_s);
-        for i in 0..3 {
+        for (i, &h) in held.iter().enumerate() {
             if self.stalled[i] {
                 // A blocked rotor: no motion, whatever the command.
-                self.motors.position[i] = held[i];
+                self.motors.position[i] = h;
                 self.motors.velocity[i] = 0.0;
             }
         }
@@ -640,7 +640,11 @@ impl ScopeBody {
         let Some(colon) = colon.as_mut() else { return };
         tissue_contacts.clear();
         let r = rod.params.radius_m;
-        for i in 0..rod.params.bodies() {
+        for (i, hint) in tissue_hints
+            .iter_mut()
+            .enumerate()
+            .take(rod.params.bodies())
+        {
             let l = rod.params.body_length_m(i);
             let Some(b) = rod.world.bodies.get_mut(rod.links[i]) else {
                 continue;
@@ -654,7 +658,7 @@ impl ScopeBody {
             for k in 0..Self::TISSUE_SAMPLES {
                 let z = l * (k as f64 / (Self::TISSUE_SAMPLES - 1) as f64 - 0.5);
                 let p = pose * nalgebra::Point3::new(0.0, 0.0, z);
-                if let Some(wc) = colon.contact_hinted([p.x, p.y, p.z], r, &mut tissue_hints[i]) {
+                if let Some(wc) = colon.contact_hinted([p.x, p.y, p.z], r, hint) {
                     centre += p.coords * wc.depth_m;
                     wsum += wc.depth_m;
                     if best.is_none_or(|bc| wc.depth_m > bc.depth_m) {

@@ -29,8 +29,8 @@ impl MotorModel {
     /// Motors at rest at `position` (clamped into the limits).
     pub fn new(limits: &MotorLimits, position: [f64; 3]) -> Self {
         let mut p = position;
-        for i in 0..3 {
-            p[i] = p[i].clamp(
+        for (i, pi) in p.iter_mut().enumerate() {
+            *pi = pi.clamp(
                 limits.position_min[i].min(limits.position_max[i]),
                 limits.position_max[i].max(limits.position_min[i]),
             );
@@ -51,8 +51,8 @@ impl MotorModel {
             v[i] = self.velocity[i] + a * (target[i] - self.velocity[i]);
         }
         let v = self.limits.clamp(&self.position, v, dt_s);
-        for i in 0..3 {
-            self.position[i] += v[i] * dt_s;
+        for (x, vi) in self.position.iter_mut().zip(&v) {
+            *x += vi * dt_s;
         }
         self.velocity = v;
     }
