@@ -38,8 +38,8 @@ use crate::scenario::{DepthSource, Scenario};
 use crate::twin_run;
 
 /// The reward's weights. The reward of a step is
-/// `progress_per_m * (progress gained, m) - force_per_n_s * (largest wall force, N) * dt
-/// - energy_per_j_s * (bending + torsion energy, J) * dt`, from the twin's truth. These are
+/// `progress_per_m * (progress gained, m) - force_per_n_s * (largest wall force, N) * dt -
+/// energy_per_j_s * (bending + torsion energy, J) * dt`, from the twin's truth. These are
 /// shaping choices of the learner, not physical parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardConfig {

@@ -704,9 +704,13 @@ pub fn aggregate(results: &[TrialResult], tasks: &[u32], controllers: &[Controll
     cells
 }
 
+/// One row of [`PAPER_TABLE_I`]: task, method, and T_in (s), L_et (mm), ||e|| (mm) as
+/// (mean, std).
+pub type PaperRow = (u32, Method, [(f64, f64); 3]);
+
 /// The paper's Table I: (task, row) -> T_in (s), L_et (mm), ||e|| (mm) as (mean, std). The
 /// paper's "no-planning" row is the `visual-mpc` controller.
-pub const PAPER_TABLE_I: [(u32, Method, [(f64, f64); 3]); 6] = [
+pub const PAPER_TABLE_I: [PaperRow; 6] = [
     (
         1,
         Method::NoPlanning,

@@ -608,13 +608,10 @@ impl<P: Plant + FaultHooks> FbgInterrogator for FaultyPlant<P> {
                     .wavelength_nm
                     .iter_mut()
                     .for_each(|w| *w += cfg.fbg_noise.noise_pm * 1e-3 * a.rng.normal()),
-                "fbg_non_finite" => {
-                    if a.rng.uniform() < cfg.fbg_non_finite.probability && n > 0 {
-                        for k in 0..(n / 10).max(1) {
-                            let i = (a.rng.next_u64() % n as u64) as usize;
-                            s.wavelength_nm[i] =
-                                [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][k % 3];
-                        }
+                "fbg_non_finite" if a.rng.uniform() < cfg.fbg_non_finite.probability && n > 0 => {
+                    for k in 0..(n / 10).max(1) {
+                        let i = (a.rng.next_u64() % n as u64) as usize;
+                        s.wavelength_nm[i] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][k % 3];
                     }
                 }
                 _ => {}

@@ -6,7 +6,7 @@
 //! * [`scenario`]: typed, validated scenario files.
 //! * [`runner`]: the deterministic fixed-step loop over any [`runner::Plant`].
 //! * [`twin_run`]: one navigation run in the twin (`endotwin run`): trace and metrics.
-//! * [`metrics`]: `metrics.json`.
+//! * [`metrics`]: the run's `metrics.json`.
 //! * [`phantom_check`]: `endotwin phantom check`, a lumen mesh as the importer sees it.
 //! * [`validate_fbg`]: the FBG reconstruction against the twin's truth.
 //! * [`bench`]: speed measurements.

@@ -114,7 +114,7 @@ impl FbgInterrogator for TimedTwin {
 impl Motors for TimedTwin {
     type Error = TwinError;
     fn state(&mut self) -> Result<MotorState, TwinError> {
-        self.time(|t| Motors::state(t), |b| &mut b.motors_s)
+        self.time(Motors::state, |b| &mut b.motors_s)
     }
     fn command(&mut self, cmd: &MotorCommand) -> Result<(), TwinError> {
         self.time(|t| Motors::command(t, cmd), |b| &mut b.motors_s)

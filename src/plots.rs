@@ -41,6 +41,9 @@ pub const NO_PLANNING: RGBColor = RGBColor(215, 50, 40);
 
 type Pick = fn(&Series) -> &Vec<f64>;
 
+/// One plotted series: legend label, colour, (t, value) points.
+type Line<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
 const PANELS: [(&str, &str, Pick); 4] = [
     ("image tracking error ||e||", "mm", |s| &s.e_mm),
     ("shape-flow prediction error", "1/(m s)", |s| {
@@ -95,7 +98,7 @@ pub fn fig7(path: &Path, rows: &[Fig7Row]) -> Result<()> {
         for (c, (name, unit, pick)) in PANELS.iter().enumerate() {
             let area = &areas[r * 4 + c];
             let scale = if *unit == "mJ" { 1e3 } else { 1.0 };
-            let lines: Vec<(&str, RGBColor, Vec<(f64, f64)>)> = [
+            let lines: Vec<Line> = [
                 ("with planning", PLANNING, &row.planning),
                 ("without planning", NO_PLANNING, &row.no_planning),
             ]

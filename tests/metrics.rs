@@ -67,8 +67,11 @@ fn read(trace: &str) -> FromTrace {
     out
 }
 
+/// One hand-made trace row: t (ns), tip position (m), image error e (px; `None`: absent).
+type Row = (u64, [f64; 3], Option<[f64; 2]>);
+
 /// A trace with the real header: one row per (t, tip, e) given, every other column empty.
-fn hand_made(rows: &[(u64, [f64; 3], Option<[f64; 2]>)]) -> String {
+fn hand_made(rows: &[Row]) -> String {
     let header: Vec<&str> = TRACE_HEADER.split(',').collect();
     let mut s = format!("{TRACE_HEADER}\n");
     for (t_ns, tip, e) in rows {

@@ -127,7 +127,7 @@ impl ImageJacobianNet {
             .chain(e_n.iter())
             .chain(flow_err_n.iter())
             .all(|v| v.is_finite());
-        if !all || !(dt > 0.0 && dt.is_finite()) {
+        if !(all && dt > 0.0 && dt.is_finite()) {
             return;
         }
         let theta = self.basis.eval(q);

@@ -301,7 +301,7 @@ impl PassiveKalman {
         let oldp = self.p.clone();
         let src = |i: usize| old[i];
         for n in 0..len {
-            let (v, i0, _) = shifted_value(&src, n, sc, len);
+            let (v, i0, _) = shifted_value(src, n, sc, len);
             self.x[n] = v;
             self.p[n] = oldp[i0] + self.process_var;
         }
@@ -333,7 +333,7 @@ impl EnergyModel<'_> {
     /// `shift_m` during which the active shape stayed `s_a` (one band of eq. fbgCons2, see
     /// [`EnergyModel::energy_stacked`]), in J. If `grad_sa` is given (length m_a) it receives
     /// dE/ds_a; the second value returned is dE/dL (J/m, the right derivative).
-    pub fn energy(&self, s_a: &[f64], shift_m: f64, mut grad_sa: Option<&mut [f64]>) -> (f64, f64) {
+    pub fn energy(&self, s_a: &[f64], shift_m: f64, grad_sa: Option<&mut [f64]>) -> (f64, f64) {
         let l = if shift_m.is_finite() {
             shift_m.max(0.0)
         } else {
@@ -342,7 +342,7 @@ impl EnergyModel<'_> {
         let hist = [s_a, s_a];
         let mut g = grad_sa.as_ref().map(|g| vec![vec![0.0; g.len()]; 2]);
         let e = self.energy_stacked(&hist, &[l], g.as_deref_mut());
-        if let (Some(out), Some(g)) = (grad_sa.as_deref_mut(), g) {
+        if let (Some(out), Some(g)) = (grad_sa, g) {
             for (r, v) in out.iter_mut().enumerate() {
                 *v = g[0].get(r).copied().unwrap_or(0.0) + g[1].get(r).copied().unwrap_or(0.0);
             }

@@ -885,10 +885,7 @@ pub fn repair_lumen(
             ),
         ));
     }
-    let given = match centreline {
-        Some(pts) => Some(Centreline::from_points(pts, Vec::new())),
-        None => None,
-    };
+    let given = centreline.map(|pts| Centreline::from_points(pts, Vec::new()));
     fill_small_holes(mesh, given.as_ref(), report);
     let mut cl = match given {
         Some(cl) => cl,
@@ -1135,7 +1132,7 @@ pub fn extract_centreline(mesh: &TriMesh, path: &Path) -> Result<Centreline, Pha
     let n = pts.len();
     let smooth: Vec<[f64; 3]> = (0..n)
         .map(|i| {
-            let lo = i.saturating_sub(w).max(if i < w { 0 } else { i - w });
+            let lo = i.saturating_sub(w);
             let hi = (i + w).min(n - 1);
             let k = (i - lo).min(hi - i);
             let (lo, hi) = (i - k, i + k);

@@ -137,7 +137,7 @@ mod tests {
         // Constant kappa1 = k: a circle of radius 1/k in the y-z plane, centre at (0, -1/k, 0).
         let k = 5.0;
         let s: Vec<f64> = (0..=20).map(|i| i as f64 * 0.02).collect();
-        let (p, r) = integrate_frames(&s, &vec![[k, 0.0]; 21], &vec![0.0; 21], 1);
+        let (p, r) = integrate_frames(&s, &vec![[k, 0.0]; 21], &[0.0; 21], 1);
         let l = 0.4;
         let want = [0.0, -(1.0 - (k * l).cos()) / k, (k * l).sin() / k];
         for d in 0..3 {
