@@ -57,10 +57,10 @@ impl ShapeProfile {
     /// than two cells. Non-finite values are read as 0.
     pub fn from_estimate(est: &ShapeEstimate, elastic: &ElasticModel, ds_m: f64) -> Option<Self> {
         let n = est.s_m.len();
-        if n < 2 || est.kappa.len() != n || est.tau.len() != n || !(ds_m > 0.0) {
+        if n < 2 || est.kappa.len() != n || est.tau.len() != n || ds_m.is_nan() || ds_m <= 0.0 {
             return None;
         }
-        if est.s_m.windows(2).any(|w| !(w[1] > w[0])) || !est.s_m.iter().all(|s| s.is_finite()) {
+        if est.s_m.windows(2).any(|w| w[1] <= w[0]) || !est.s_m.iter().all(|s| s.is_finite()) {
             return None;
         }
         let s0 = est.s_m[0];
@@ -249,10 +249,10 @@ impl ShapeJacobianNet {
         let xi = theta.len();
         for (r, fe) in flow_err.iter().enumerate() {
             let s = g.gamma_inv * g.mu_y * fe * dt;
-            for a in 0..2 {
+            for (a, &ua) in u.iter().enumerate() {
                 for (j, t) in theta.iter().enumerate() {
                     let k = (r * 2 + a) * xi + j;
-                    self.weights[k] += s * u[a] * t - g.leak * dt * self.weights[k];
+                    self.weights[k] += s * ua * t - g.leak * dt * self.weights[k];
                 }
             }
         }
@@ -301,7 +301,7 @@ impl PassiveKalman {
         let oldp = self.p.clone();
         let src = |i: usize| old[i];
         for n in 0..len {
-            let (v, i0, _) = shifted_value(&src, n, sc, len);
+            let (v, i0, _) = shifted_value(src, n, sc, len);
             self.x[n] = v;
             self.p[n] = oldp[i0] + self.process_var;
         }
@@ -333,7 +333,7 @@ impl EnergyModel<'_> {
     /// `shift_m` during which the active shape stayed `s_a` (one band of eq. fbgCons2, see
     /// [`EnergyModel::energy_stacked`]), in J. If `grad_sa` is given (length m_a) it receives
     /// dE/ds_a; the second value returned is dE/dL (J/m, the right derivative).
-    pub fn energy(&self, s_a: &[f64], shift_m: f64, mut grad_sa: Option<&mut [f64]>) -> (f64, f64) {
+    pub fn energy(&self, s_a: &[f64], shift_m: f64, grad_sa: Option<&mut [f64]>) -> (f64, f64) {
         let l = if shift_m.is_finite() {
             shift_m.max(0.0)
         } else {
@@ -342,7 +342,7 @@ impl EnergyModel<'_> {
         let hist = [s_a, s_a];
         let mut g = grad_sa.as_ref().map(|g| vec![vec![0.0; g.len()]; 2]);
         let e = self.energy_stacked(&hist, &[l], g.as_deref_mut());
-        if let (Some(out), Some(g)) = (grad_sa.as_deref_mut(), g) {
+        if let (Some(out), Some(g)) = (grad_sa, g) {
             for (r, v) in out.iter_mut().enumerate() {
                 *v = g[0].get(r).copied().unwrap_or(0.0) + g[1].get(r).copied().unwrap_or(0.0);
             }
