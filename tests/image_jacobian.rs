@@ -420,11 +420,11 @@ fn adapted_image_jacobian_matches_the_twins_finite_differences() {
         let mut steps: Vec<f64> = Vec::new();
         let mut reversals = [0usize; 2];
         for i in first + 1..recs.len() - 1 {
-            for a in 0..2 {
+            for (a, n) in reversals.iter_mut().enumerate() {
                 let d0 = recs[i].q[a] - recs[i - 1].q[a];
                 let d1 = recs[i + 1].q[a] - recs[i].q[a];
                 if d0 * d1 < 0.0 {
-                    reversals[a] += 1;
+                    *n += 1;
                 }
             }
             steps.push((recs[i + 1].q[0] - recs[i].q[0]).hypot(recs[i + 1].q[1] - recs[i].q[1]));
