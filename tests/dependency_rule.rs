@@ -161,9 +161,16 @@ fn the_controller_reads_no_clock() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut files = Vec::new();
     sources(&root.join("controller/src"), &mut files);
-    assert!(files.len() > 10, "sanity: the controller's sources were found");
+    assert!(
+        files.len() > 10,
+        "sanity: the controller's sources were found"
+    );
     let hits = clock_reads(&files);
-    assert!(hits.is_empty(), "the controller reads a clock:\n{}", hits.join("\n"));
+    assert!(
+        hits.is_empty(),
+        "the controller reads a clock:\n{}",
+        hits.join("\n")
+    );
     // The same scan finds the runner's clock, or the check above proves nothing.
     let mut runner = Vec::new();
     sources(&root.join("src"), &mut runner);
