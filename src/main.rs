@@ -154,12 +154,18 @@ enum Command {
         /// Shaft travel, m.
         #[arg(long, default_value_t = 0.5)]
         travel_m: f64,
+        /// Pull the shaft back by this much after the push, m (the sigmoid reduction manoeuvre).
+        #[arg(long, default_value_t = 0.0)]
+        withdraw_m: f64,
         /// Insertion speed, m/s.
         #[arg(long, default_value_t = 0.02)]
         speed_m_s: f64,
         /// Print JSON.
         #[arg(long)]
         json: bool,
+        /// Folder for per-seed traces (`blind_seed<N>.csv`) and final shapes (`shape_seed<N>.csv`).
+        #[arg(long)]
+        trace: Option<PathBuf>,
     },
     /// Validate the twin against analytic mechanics or the FBG reconstruction against truth.
     Validate {
@@ -605,21 +611,47 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             scenario,
             seeds,
             travel_m,
+            withdraw_m,
             speed_m_s,
             json,
+            trace,
         } => {
             let (s, base) = load(&scenario)?;
-            let runs = endotwin::blind::run(&s, &base, seeds, travel_m, speed_m_s)?;
+            let runs = endotwin::blind::run(
+                &s,
+                &base,
+                seeds,
+                travel_m,
+                withdraw_m,
+                speed_m_s,
+                trace.is_some(),
+            )?;
+            if let Some(dir) = &trace {
+                endotwin::blind::write_traces(dir, &runs)?;
+            }
             if json {
                 println!("{}", serde_json::to_string_pretty(&runs)?);
             } else {
                 for r in &runs {
                     println!(
-                        "seed {:>3}: insertion {:.3} m progress {:.3} m, min efficiency {}, low (<0.3) over {:.0} mm, loop formed {}, loops true {} (first {}) fbg {} (first {}), largest {:.0} mm; force patch {:.2} N total {:.2} N; colon moved {:.0} mm, tether {:.2} N",
+                        "seed {:>3}: insertion {:.3} m progress {:.3} m, min efficiency {}, low (<0.3) over {:.0} mm, loop formed {}, loops true {} (first {}) fbg {} (first {}), largest {:.0} mm; force patch {:.2} N total {:.2} N; colon moved {:.0} mm, tether {:.2} N; turning true {:.0} deg fbg {:.0} deg, |writhe| {:.2}",
                         r.seed, r.insertion_m, r.progress_m, r.min_efficiency.map(|v| format!("{v:.2}")).unwrap_or("-".into()), r.low_efficiency_insertion_mm, r.loop_formed,
                         r.max_loops_true, r.first_loop_true_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()), r.max_loops_fbg, r.first_loop_fbg_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()),
-                        r.max_loop_size_true_mm, r.max_patch_force_n, r.max_total_force_n, r.max_centreline_displacement_mm, r.max_tether_force_n
+                        r.max_loop_size_true_mm, r.max_patch_force_n, r.max_total_force_n, r.max_centreline_displacement_mm, r.max_tether_force_n,
+                        r.max_turning_true_rad.to_degrees(), r.max_turning_fbg_rad.to_degrees(), r.max_abs_writhe_true
                     );
+                    let ts = |v: Option<f64>| v.map(|v| format!("{v:.2} s")).unwrap_or("-".into());
+                    println!(
+                        "          stall (efficiency < 0.3) true {}, loop formed (100 mm) {}; follow-the-leader detector: FBG {}, true shape {}",
+                        ts(r.stall_true_s), ts(r.loop_formed_s), ts(r.stall_fbg_s), ts(r.stall_ftl_true_s)
+                    );
+                    if let (Some(a), Some(b)) = (r.at_push_end, r.at_withdrawal_end) {
+                        println!(
+                            "          withdrawal: insertion {:.3} -> {:.3} m, progress {:.3} -> {:.3} m, colon displaced {:.0} -> {:.0} mm, tether {:.2} -> {:.2} N, turning {:.0} -> {:.0} deg",
+                            a.insertion_m, b.insertion_m, a.progress_m, b.progress_m, a.colon_displacement_m * 1e3, b.colon_displacement_m * 1e3,
+                            a.tether_force_n, b.tether_force_n, a.turning_true_rad.to_degrees(), b.turning_true_rad.to_degrees()
+                        );
+                    }
                 }
                 println!(
                     "loops formed in {}/{} seeds",

@@ -13,6 +13,12 @@
 //!   with [`InsertionEfficiency`], which tells a stalled tip from a followed lumen.
 //! * [`InsertionEfficiency`]: tip advance along the lumen per unit of shaft insertion over a
 //!   sliding window of insertion (default 50 mm).
+//! * [`FollowTheLeader`]: what the robot can measure instead (it does not know the lumen): how
+//!   far the inserted shaft has left the path it lay on a window of insertion ago. A shaft that
+//!   follows its tip (the follow-the-leader motion the paper's fbgCons2 assumes for the
+//!   passive part) lies where it lay, one window further in; a shaft whose tip stalls puts the
+//!   inserted length into a bow or a loop, and its points move off the old path by about that
+//!   length. Computed from the FBG shape and the insertion axis alone.
 
 use std::collections::VecDeque;
 
@@ -251,6 +257,119 @@ impl InsertionEfficiency {
     }
 }
 
+/// Points of a polyline at arc lengths `s_m` (increasing), resampled from the entry (arc length
+/// `s_entry_m`) to its end every `step_m`, relative to the point at the entry.
+fn inserted_part(points: &[[f64; 3]], s_m: &[f64], s_entry_m: f64, step_m: f64) -> Vec<[f64; 3]> {
+    let n = points.len().min(s_m.len());
+    if n < 2 || step_m.is_nan() || step_m <= 0.0 || !s_entry_m.is_finite() {
+        return Vec::new();
+    }
+    let at = |s: f64| -> [f64; 3] {
+        let i = s_m[..n].partition_point(|&v| v <= s).clamp(1, n - 1);
+        let (s0, s1) = (s_m[i - 1], s_m[i]);
+        let t = if s1 > s0 {
+            ((s - s0) / (s1 - s0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let (a, b) = (points[i - 1], points[i]);
+        [
+            a[0] + t * (b[0] - a[0]),
+            a[1] + t * (b[1] - a[1]),
+            a[2] + t * (b[2] - a[2]),
+        ]
+    };
+    let s_end = s_m[n - 1];
+    let s0 = s_entry_m.clamp(s_m[0], s_end);
+    let origin = at(s0);
+    let mut out = Vec::new();
+    let mut s = s0;
+    while s <= s_end + 1e-12 {
+        out.push(sub(at(s), origin));
+        s += step_m;
+    }
+    out
+}
+
+/// The follow-the-leader residual of the inserted shaft (see the module docs): push the shaft's
+/// shape each control step; the residual is the largest distance between the inserted shaft now
+/// and the inserted shaft of one window of insertion ago, point by point at equal arc length
+/// from the entry, over the part that was inserted then.
+///
+/// The shapes must be given in a frame that does not turn with the insertion: the FBG
+/// reconstruction's base frame does not, as long as the shaft outside the body is held straight
+/// on the insertion axis (the wheels and the guide) and does not roll.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FollowTheLeader {
+    window_m: f64,
+    step_m: f64,
+    /// (insertion, inserted shape resampled from the entry) with strictly increasing insertion.
+    hist: VecDeque<(f64, Vec<[f64; 3]>)>,
+}
+
+impl FollowTheLeader {
+    /// A tracker over `window_m` of insertion (50 mm: the efficiency's window), comparing shapes
+    /// every `step_m` of arc length.
+    pub fn new(window_m: f64, step_m: f64) -> Self {
+        Self {
+            window_m: window_m.max(1e-6),
+            step_m: step_m.max(1e-4),
+            hist: VecDeque::new(),
+        }
+    }
+
+    /// Adds a shape: node positions and their arc lengths from the proximal end (increasing,
+    /// the tip last), and the inserted length past the entry, all in metres. Returns the
+    /// residual over the last window, in metres, once a whole window has been inserted.
+    pub fn push(&mut self, points: &[[f64; 3]], s_m: &[f64], insertion_m: f64) -> Option<f64> {
+        let Some(&s_tip) = s_m.last() else {
+            return self.residual();
+        };
+        if !insertion_m.is_finite() || points.iter().flatten().any(|v| !v.is_finite()) {
+            return self.residual();
+        }
+        let shape = inserted_part(points, s_m, s_tip - insertion_m, self.step_m);
+        if shape.is_empty() {
+            return self.residual();
+        }
+        while self.hist.back().is_some_and(|&(q, _)| q >= insertion_m) {
+            self.hist.pop_back();
+        }
+        self.hist.push_back((insertion_m, shape));
+        while self.hist.len() > 2
+            && self
+                .hist
+                .get(1)
+                .is_some_and(|(q, _)| insertion_m - q >= self.window_m)
+        {
+            self.hist.pop_front();
+        }
+        self.residual()
+    }
+
+    /// The residual over the last window, m, if a whole window of insertion has been seen.
+    pub fn residual(&self) -> Option<f64> {
+        let ((q0, old), (q1, now)) = (self.hist.front()?, self.hist.back()?);
+        if q1 - q0 + 1e-12 < self.window_m {
+            return None;
+        }
+        Some(
+            old.iter()
+                .zip(now.iter())
+                .map(|(a, b)| norm(sub(*a, *b)))
+                .fold(0.0, f64::max),
+        )
+    }
+
+    /// The efficiency the residual implies: 1 - residual / insertion over the window, clamped to
+    /// [0, 1] (1: the shaft slid along its own path; 0: all the inserted length went sideways).
+    pub fn efficiency(&self) -> Option<f64> {
+        let r = self.residual()?;
+        let dq = self.hist.back()?.0 - self.hist.front()?.0;
+        Some((1.0 - r / dq).clamp(0.0, 1.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,5 +441,67 @@ mod tests {
         assert!(last.unwrap().abs() < 1e-9);
         // Pulling back restarts the window.
         assert_eq!(e.push(0.10, 0.05), None);
+    }
+
+    /// A shaft that slides along a fixed bent path (follow the leader) keeps a zero residual;
+    /// one whose tip is held while the shaft is pushed bows out and the residual grows with
+    /// the pushed length.
+    #[test]
+    fn follow_the_leader_residual_tells_sliding_from_bowing() {
+        // The path: 0.3 m straight, then a quarter circle of 0.1 m radius, then straight.
+        let path = |s: f64| -> [f64; 3] {
+            let r = 0.1;
+            let arc = std::f64::consts::FRAC_PI_2 * r;
+            if s <= 0.3 {
+                [0.0, 0.0, s]
+            } else if s <= 0.3 + arc {
+                let a = (s - 0.3) / r;
+                [r - r * a.cos(), 0.0, 0.3 + r * a.sin()]
+            } else {
+                [r + (s - 0.3 - arc), 0.0, 0.3 + r]
+            }
+        };
+        // The fibre: 1.5 m long, proximal end outside on the insertion axis (z < 0); its
+        // inserted part spans the path up to `tip_s` (stretched or compressed along it) plus a
+        // sideways bow, zero at the entry and the tip.
+        let fibre = |inserted: f64, tip_s: f64, bow: f64| -> (Vec<[f64; 3]>, Vec<f64>) {
+            let len = 1.5;
+            let s: Vec<f64> = (0..=300).map(|k| len * k as f64 / 300.0).collect();
+            let pts = s
+                .iter()
+                .map(|&si| {
+                    let sigma = si - (len - inserted);
+                    if sigma <= 0.0 {
+                        [0.0, 0.0, sigma]
+                    } else {
+                        let mut p = path(sigma * tip_s / inserted);
+                        p[1] += bow * (std::f64::consts::PI * sigma / inserted).sin();
+                        p
+                    }
+                })
+                .collect();
+            (pts, s)
+        };
+        let mut ftl = FollowTheLeader::new(0.05, 0.01);
+        let mut last = None;
+        for k in 0..=100 {
+            let ins = 0.2 + 0.002 * k as f64;
+            let (p, s) = fibre(ins, ins, 0.0);
+            last = ftl.push(&p, &s, ins);
+        }
+        let r = last.expect("a window was inserted");
+        assert!(r < 1e-3, "sliding along the path: residual {r}");
+        assert!(ftl.efficiency().unwrap() > 0.98);
+        // The tip stalls at 0.4 m along the path while 60 mm more shaft is pushed in: the
+        // shaft bows out.
+        let mut ftl = FollowTheLeader::new(0.05, 0.01);
+        for k in 0..=30 {
+            let ins = 0.4 + 0.002 * k as f64;
+            let (p, s) = fibre(ins, 0.4, 0.5 * (ins - 0.4));
+            last = ftl.push(&p, &s, ins);
+        }
+        let r = last.expect("a window was inserted");
+        assert!(r > 0.02, "bowing: residual {r}");
+        assert!(ftl.efficiency().unwrap() < 0.6, "{:?}", ftl.efficiency());
     }
 }
