@@ -24,46 +24,31 @@
 //! reversing; once ascending, once descending, and the two slopes are averaged (which also
 //! cancels a slow common drift of the settling scope).
 //!
-//! ## Finding (issue 19): Ĵ does not follow the plant; the test is ignored
+//! ## What was found and repaired (issue 19)
 //!
-//! `cargo test --release --locked --workspace --test image_jacobian -- --ignored --nocapture`
-//! (Task 1, seed 1, oracle depth, planning, 12 s; five states with q1 in [0.06, 0.19] rad,
-//! q2 in [-0.10, -0.01] rad):
+//! `cargo test --release --locked --workspace --test image_jacobian -- --nocapture` (~85 s).
 //!
-//! * J_fd ≈ [[4..11, -145..-176], [111..167, -2..-11]] px/rad at every state (image u driven by
-//!   -q2, v by +q1), Ĵ ≈ [[-3.5, -14.2], [22.7, -6.2]] px/rad at every state: the structure and
-//!   signs agree, the gains are 7-11 times too small; ||Ĵ - J_fd||_F / ||J_fd||_F = 0.893,
-//!   0.884, 0.885, 0.876, 0.863 (0.86-0.89 with the final weights too). A zero, negated or
-//!   column-swapped Ĵ scores 1.00, 1.11-1.14 and 1.02: the comparison does reject wrong
-//!   matrices.
-//! * Why: Ĵ is what exploration left. The controller explores (dither u = 0.3) until
-//!   sigma_min of the learned deflection block exceeds `explore_sigma` = 0.15 (normalised
-//!   units), reached at t = 0.57 s (Ĵ [[1.4, -4.9], [13.6, -12.9]] px/rad), with Ĵ at about a
-//!   tenth of the plant's gain (the plant's block has sigma_min ≈ 3.4 in those units). From
-//!   then on the closed loop moves the deflection motors by a median 0.0008 rad per step
-//!   (u ≈ 0.016 of the speed limit), and the gradient law's rate scales with u^2:
-//!   Γ μ_y ỹ u θ ≈ 30 x 0.2 x 0.05 x 0.016 x 0.6 ≈ 0.003 per second against a missing 3 in
-//!   J_n. Ĵ reaches its value by 2.6 s and is unchanged within 3 % from 2.6 s to 12 s.
-//! * The law itself converges when excited: with `explore_sigma` raised to 2.0 (a diagnostic
-//!   run, not a setting) the dither never stops in 12 s and Ĵ grows steadily toward J_fd with
-//!   the right structure: q2 -> u -16.7, -32.3, -45.3, -62.7, -73.6, -84.9, -89.2 px/rad and
-//!   q1 -> v 30.9, 40.1, 52.9, 63.1, 74.4, 83.7, 90.1 px/rad at t = 1, 3, 5, 7, 9, 11, 12 s
-//!   (J_fd about -150 and +150), off-diagonals within ±14. The gap to J_fd shrank from 133 to
-//!   61 px/rad in 11 s: at Γ_W^-1 = 30 and dither u = 0.3, an estimated 10 s more of
-//!   exploration would bring it within 20 % (an extrapolation, not run).
-//! * Consequence for the servo (not measured here): a Ĵ ten times too small makes every law
-//!   that inverts it command ten times the motion it means to, which is one candidate for the
-//!   chatter of issue 19 item 7.
-//! * The data hold the gain: a least-squares fit of the closed loop's own feature changes on its
-//!   motor changes over 5 steps gives -190 px/rad for q2 -> u (J_fd: -145..-176).
-//! * Not the cause: units (both sides in camera px per rad, J_c = (W/2) J_n / qdot_max), signs
-//!   (they agree), the RBF range (the basis covers ±0.8 rad; Ĵ is flat because its weights
-//!   did not move, and J_fd itself varies by less than 30 % over this range), the tendon's
-//!   backlash (removed by the branch differences; the ascending and descending slopes differ
-//!   by up to 25 % of J_fd).
-//! * The q3 column is small and branch-dependent in the twin (J_fd from -23 to -422 px/m on u,
-//!   -939 to +141 px/m on v, i.e. well under 1 px per mm of insertion); Ĵ's is -46..-155 and
-//!   -32..-154 px/m.
+//! * Before: Ĵ had the right structure and signs but was 7-11 x too small (relative error
+//!   0.86-0.89 at 5 states, 12 s run). Exploration stopped at the absolute threshold
+//!   sigma_min >= `explore_sigma` = 0.15 (t = 0.57 s), a tenth of the plant's 3.4; afterwards
+//!   the servo moved the motors by ~1.6 % of their limit per step and eq. adaptive, whose rate
+//!   scales with u^2, learned nothing more.
+//! * The repair (controller/src/adaptive.rs `AdaptLaw`, controller/src/params.rs
+//!   `ExploreStop`, `gamma_w_inv_servo`): the normalised (implicit-Euler / NLMS) form of
+//!   eq. adaptive, stable at any gain, at Gamma_W^-1 = 600 during exploration; exploration
+//!   ends when Ĵ averaged over the last whole dither pattern differs from the pattern before
+//!   by less than 10 %, and the networks take that average (at this gain the instantaneous Ĵ
+//!   swings ±25 % with the dither's phase: the scope's lag and the tendons' backlash); the
+//!   servo then adapts at the former 30 (at 600 its motions inside the tendons' dead band
+//!   shrank q1 -> v from 146 to 11 px/rad within 3.5 s and exploration restarted).
+//! * After (Task 1, seed 1, oracle depth, planning, 20 s): exploration ends at t = 10.3 s
+//!   (it lasts at least two 4 s patterns), Ĵ ≈ [[10.5, -150], [134, 12]] px/rad at the four
+//!   picked states against J_fd [[0.5..5.3, -140..-178], [113..168, -1..-11]]: relative
+//!   error 0.176, 0.191, 0.154, 0.162 (worst 0.191, little margin). What is left is mostly
+//!   that J_fd varies by 30 % over the servo's range of q while Ĵ is nearly flat (the
+//!   networks learned where the dither took them), and small positive off-diagonals.
+//! * The q3 column is small and branch-dependent in the twin (J_fd from -27 to -546 px/m,
+//!   under 1 px per mm of insertion); it is reported, not compared.
 
 use std::path::Path;
 
@@ -76,8 +61,8 @@ use endotwin_hal::{Camera, MotorCommand, Motors, Stamp};
 use endotwin_sim::twin::Twin;
 use nalgebra::Matrix2;
 
-/// Simulated seconds of the closed-loop run.
-const RUN_S: f64 = 12.0;
+/// Simulated seconds of the closed-loop run (exploration to convergence takes about 10 s).
+const RUN_S: f64 = 20.0;
 /// States are taken only this long after the last exploration step (adaptation has had time).
 const ADAPTED_AFTER_S: f64 = 2.0;
 /// The issue's tolerance on ||Ĵ - J_fd||_F / ||J_fd||_F.
@@ -365,9 +350,6 @@ fn pick_states(recs: &[Rec], period_s: f64) -> Vec<usize> {
 }
 
 #[test]
-#[ignore = "finding (issue 19): J^ is 7-11x smaller than the twin's finite-difference Jacobian \
-            (relative error 0.86-0.89 at 5 states of Task 1, seed 1): the adaptation stalls once \
-            exploration ends at sigma_min 0.15; see the module doc. ~80 s: run with --ignored"]
 fn adapted_image_jacobian_matches_the_twins_finite_differences() {
     let wall = std::time::Instant::now();
     let (s, dir) = scenario();

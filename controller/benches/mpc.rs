@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use endotwin_controller::adaptive::{AdaptGains, ImageJacobianNet};
+use endotwin_controller::adaptive::{AdaptGains, AdaptLaw, ImageJacobianNet};
 use endotwin_controller::mpc::{self, MpcParams, MpcProblem, ShapeTerm};
 use endotwin_controller::rbf::RbfBasis;
 use endotwin_controller::shape::{ElasticEnergy, ElasticModel, ShapeEstimate};
@@ -70,6 +70,7 @@ fn run(planning: bool, steps: usize) -> serde_json::Value {
         gamma_inv: 30.0,
         leak: 0.0,
         bound: 1e6,
+        law: AdaptLaw::Gradient,
     };
     let mut q = [0.0, 0.0, 0.2];
     let mut sp = ShapePredictor::new(

@@ -24,6 +24,49 @@ use serde::{Deserialize, Serialize};
 
 use crate::rbf::RbfBasis;
 
+/// How one sample updates the weights: the paper's gradient law or its normalised form.
+///
+/// Per network row i the regressor is phi = u (x) theta(q') (eq. adaptive's Q(qdot) Theta(q)),
+/// and s_i = mu_e e_i + mu_y ydot~_i. With g = Gamma_W^-1 dt:
+///
+/// * `gradient` (the paper's eq. adaptive, explicit Euler): W_i += g s_i phi^T. One sample
+///   removes the fraction g mu_y |phi|^2 of its flow error: the rate collapses with u^2 for the
+///   small motions of a servo that has converged, and above 2 (g mu_y |phi|^2 > 2, i.e.
+///   Gamma_W^-1 > 2 / (dt mu_y |phi|^2)) the step overshoots and diverges. At 30 Hz with both
+///   deflection motors at full speed (|u|^2 = 2, |theta|^2 ≈ 0.25 near a centre of the
+///   default basis) that is Gamma_W^-1 ≈ 600, and a sample is removed in one step (fraction 1)
+///   at about 300: the gain that can be used is bounded by the largest motion the law will
+///   ever see.
+/// * `normalised` (the default): W_i += g s_i phi^T / (1 + kappa |phi|^2) with
+///   kappa = g mu_y. This is the implicit (backward) Euler step of the same gradient flow, and
+///   equally the normalised LMS update W_i += s_i phi^T / (mu_y (eps + |phi|^2)) with
+///   regulariser eps = 1 / kappa: the a-posteriori flow error of the sample is its a-priori
+///   error divided by 1 + kappa |phi|^2, so no gain overshoots, whatever the motion. For
+///   kappa |phi|^2 << 1 (small gains or small motions) it is the paper's law; for large
+///   motions the step saturates at removing the sample's error. A large Gamma_W^-1, which the
+///   paper's Gamma_W = I in its units (mm, motor counts) amounts to in these normalised units
+///   (about (counts per rad x qdot_max)^2 ~ 1e6), is then stable; small motions still adapt
+///   at the rate g mu_y |phi|^2, so the noise of a barely moving servo is not amplified.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum AdaptLaw {
+    /// The paper's eq. adaptive as written (explicit Euler of the gradient law).
+    Gradient,
+    /// The normalised (implicit-Euler, NLMS) form of eq. adaptive.
+    #[default]
+    Normalised,
+}
+
+impl AdaptLaw {
+    /// The name used in scenarios.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AdaptLaw::Gradient => "gradient",
+            AdaptLaw::Normalised => "normalised",
+        }
+    }
+}
+
 /// Gains of the composite adaptation law (eq. adaptive) plus two robustness terms.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdaptGains {
@@ -40,6 +83,9 @@ pub struct AdaptGains {
     /// estimate is scaled back onto this ball if it leaves it (keeps weights bounded with noisy
     /// flow). A robustness addition; infinite disables it.
     pub bound: f64,
+    /// The update form (see [`AdaptLaw`]); the image networks use it, the shape predictor's
+    /// J_s network always runs the plain gradient law.
+    pub law: AdaptLaw,
 }
 
 /// The two image-Jacobian networks (eq. visJnn).
@@ -109,10 +155,13 @@ impl ImageJacobianNet {
         [ydot_n[0] - p[0], ydot_n[1] - p[1]]
     }
 
-    /// One Euler step of the composite adaptation law (eq. adaptive):
-    /// W_i += dt Gamma_W^-1 (mu_e e_i + mu_y ydot~_i) u theta(q')^T, for each row i, which is
-    /// eq. adaptive's Q(qdot) Theta(q) [mu_e e + mu_y ydot~] written per network; then the
-    /// leakage and the norm projection of [`AdaptGains`]. Non-finite inputs are ignored.
+    /// One step of the composite adaptation law (eq. adaptive):
+    /// W_i += dt Gamma_W^-1 (mu_e e_i + mu_y ydot~_i) u theta(q')^T / m^2, for each row i, which
+    /// is eq. adaptive's Q(qdot) Theta(q) [mu_e e + mu_y ydot~] written per network, with
+    /// m^2 = 1 for the paper's [`AdaptLaw::Gradient`] and m^2 = 1 + dt Gamma_W^-1 mu_y |u|^2
+    /// |theta|^2 for [`AdaptLaw::Normalised`] (|phi|^2 = |u (x) theta|^2 = |u|^2 |theta|^2);
+    /// then the leakage and the norm projection of [`AdaptGains`]. Non-finite inputs are
+    /// ignored.
     pub fn adapt(
         &mut self,
         q: [f64; 2],
@@ -132,8 +181,16 @@ impl ImageJacobianNet {
         }
         let theta = self.basis.eval(q);
         let xi = self.neurons();
+        let m2 = match g.law {
+            AdaptLaw::Gradient => 1.0,
+            AdaptLaw::Normalised => {
+                let phi2 =
+                    u.iter().map(|v| v * v).sum::<f64>() * theta.iter().map(|v| v * v).sum::<f64>();
+                1.0 + g.gamma_inv * dt * g.mu_y * phi2
+            }
+        };
         for i in 0..2 {
-            let s = g.gamma_inv * (g.mu_e * e_n[i] + g.mu_y * flow_err_n[i]) * dt;
+            let s = g.gamma_inv * (g.mu_e * e_n[i] + g.mu_y * flow_err_n[i]) * dt / m2;
             for (a, &ua) in u.iter().enumerate() {
                 for (j, &tj) in theta.iter().enumerate() {
                     let k = a * xi + j;
@@ -289,6 +346,98 @@ mod tests {
         }
     }
 
+    /// The normalised law's a-posteriori flow error is the a-priori one divided by
+    /// 1 + kappa |phi|^2 (the implicit-Euler / NLMS property), at any gain; the paper's
+    /// gradient law overshoots (and reverses the error's sign) at the same gain.
+    #[test]
+    fn normalised_law_never_overshoots() {
+        let b = RbfBasis::new(9, 0.6, [-1.0; 2], [1.0; 2]);
+        let truth = Matrix2x3::new(0.3, -3.7, 0.1, 3.4, 0.2, -0.1);
+        let q = [0.1, -0.2];
+        let u = [1.0, -1.0, 0.3];
+        let yd = truth * Vector3::from(u);
+        let dt = 1.0 / 30.0;
+        for (law, gamma) in [
+            (AdaptLaw::Normalised, 30.0),
+            (AdaptLaw::Normalised, 1e6),
+            (AdaptLaw::Gradient, 1e3),
+        ] {
+            let g = AdaptGains {
+                mu_e: 0.0,
+                mu_y: 0.2,
+                gamma_inv: gamma,
+                leak: 0.0,
+                bound: f64::INFINITY,
+                law,
+            };
+            let mut net = ImageJacobianNet::new(b.clone(), None);
+            let f0 = net.flow_error(q, u, [yd[0], yd[1]]);
+            net.adapt(q, u, [0.0; 2], f0, &g, dt);
+            let f1 = net.flow_error(q, u, [yd[0], yd[1]]);
+            let theta2: f64 = b.eval(q).iter().map(|t| t * t).sum();
+            let phi2 = u.iter().map(|v| v * v).sum::<f64>() * theta2;
+            let k = gamma * dt * g.mu_y * phi2;
+            for i in 0..2 {
+                match law {
+                    AdaptLaw::Normalised => {
+                        let want = f0[i] / (1.0 + k);
+                        assert!((f1[i] - want).abs() < 1e-9 * f0[i].abs(), "{law:?} {gamma}");
+                    }
+                    AdaptLaw::Gradient => {
+                        // Explicit Euler: f1 = (1 - k) f0, with k > 2 here (divergent).
+                        assert!(k > 2.0 && (f1[i] - (1.0 - k) * f0[i]).abs() < 1e-9 * f0[i].abs());
+                    }
+                }
+            }
+        }
+    }
+
+    /// Under a Lissajous dither like the navigator's exploration (amplitude 0.3), the
+    /// normalised law with a large gain identifies a constant Jacobian within 20 % in 3 s; the
+    /// paper's law at a gain it tolerates (30) is still far off.
+    #[test]
+    fn normalised_law_identifies_under_dither_where_the_gradient_law_is_slow() {
+        let b = RbfBasis::new(9, 0.6, [-0.8; 2], [0.8; 2]);
+        let truth = Matrix2x3::new(0.1, -3.7, 0.0, 3.4, 0.2, 0.0);
+        let rel = |law: AdaptLaw, gamma: f64| {
+            let g = AdaptGains {
+                mu_e: 0.01,
+                mu_y: 0.2,
+                gamma_inv: gamma,
+                leak: 0.0,
+                bound: 100.0,
+                law,
+            };
+            let mut net = ImageJacobianNet::new(b.clone(), None);
+            let dt = 1.0 / 30.0;
+            let mut q = [0.1, -0.05];
+            for k in 0..90 {
+                let t = k as f64 * dt;
+                let ph = std::f64::consts::TAU * t / 2.0;
+                let u = [0.3 * ph.sin(), 0.3 * (1.5 * ph).cos(), 0.0];
+                let yd = truth * Vector3::from(u);
+                let f = net.flow_error(q, u, [yd[0], yd[1]]);
+                net.adapt(q, u, [0.0; 2], f, &g, dt);
+                q[0] += u[0] * 1.5 * dt;
+                q[1] += u[1] * 1.5 * dt;
+            }
+            let j = net.jacobian(q);
+            let d = Matrix2::new(
+                j[(0, 0)] - truth[(0, 0)],
+                j[(0, 1)] - truth[(0, 1)],
+                j[(1, 0)] - truth[(1, 0)],
+                j[(1, 1)] - truth[(1, 1)],
+            );
+            d.norm() / truth.fixed_view::<2, 2>(0, 0).norm()
+        };
+        let slow = rel(AdaptLaw::Gradient, 30.0);
+        let fast = rel(AdaptLaw::Normalised, 600.0);
+        assert!(
+            fast < 0.2 && slow > 0.5,
+            "normalised {fast}, gradient {slow}"
+        );
+    }
+
     #[test]
     fn adaptation_reduces_flow_error_on_a_constant_jacobian() {
         let b = RbfBasis::new(9, 0.6, [-1.0; 2], [1.0; 2]);
@@ -300,6 +449,7 @@ mod tests {
             gamma_inv: 1.0,
             leak: 0.0,
             bound: f64::INFINITY,
+            law: AdaptLaw::Gradient,
         };
         let q = [0.1, 0.2];
         let err0 = {

@@ -46,12 +46,15 @@ pub mod shape_predict;
 pub mod supervisor;
 pub mod vden;
 
+pub use adaptive::AdaptLaw;
 pub use depth::{DepthError, DepthEstimator, DepthMap};
 pub use navigator::{
     FeatureObservation, Law, Navigator, NavigatorError, NavigatorState, ShapeSensor, Step,
     Telemetry,
 };
-pub use params::{ControlMethod, InsertionMode, InsertionPolicy, Method, NavigatorParams};
+pub use params::{
+    ControlMethod, ExploreStop, InsertionMode, InsertionPolicy, Method, NavigatorParams,
+};
 pub use roi::{Roi, RoiParams, RoiTracker};
 pub use supervisor::{
     Detection, Mode, SafetyLimits, Supervisor, SupervisorParams, SupervisorReport,

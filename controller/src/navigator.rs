@@ -17,7 +17,7 @@
 //!    (eq. visOpti); `velocity-law` = qdot = -mu_c J_c^+ e on all three axes; `centroid` and
 //!    `blind` ([`crate::laws`]). While the learned deflection Jacobian is near-singular (zero
 //!    initial weights) the adaptive laws explore with a deterministic dither and do not
-//!    insert. If the MPC fails (solver status, NaN) the velocity law is used and the step is
+//!    insert, by default until the estimate has also converged ([`ExploreStop`]). If the MPC fails (solver status, NaN) the velocity law is used and the step is
 //!    flagged (`Telemetry::fallback`);
 //! 6. motor limits ([`MotorLimits::clamp`], and qdot_3 >= 0) → [`MotorCommand`]. A lost lumen,
 //!    a motor fault or a non-finite reading stops the motors. The command is always finite.
@@ -49,7 +49,7 @@ use crate::adaptive::{self, ImageJacobianNet};
 use crate::depth::{DepthEstimator, DepthMap};
 use crate::laws;
 use crate::mpc::{self, MpcProblem, ShapeTerm};
-use crate::params::{ControlMethod, InsertionMode, NavigatorParams};
+use crate::params::{ControlMethod, ExploreStop, InsertionMode, NavigatorParams};
 use crate::rbf::RbfBasis;
 use crate::roi::{self, Roi, RoiTracker, TrackEvent};
 use crate::shape::{ElasticModel, ShapeEstimate};
@@ -152,6 +152,135 @@ pub struct NavigatorState {
     pub last_frame: Option<FrameMemo>,
     /// E(t+1) predicted at the previous step, in J.
     pub predicted_energy_next_j: Option<f64>,
+    /// The exploration's progress (see [`crate::params::ExploreStop`]).
+    #[serde(default)]
+    pub explore: ExploreState,
+}
+
+/// Where the exploration of the adaptive laws stands (plain data, part of the state).
+///
+/// An exploration starts when sigma_min of the learned deflection block is below
+/// `explore_sigma` (zero initial weights, or an estimate that has collapsed); an a-priori
+/// Jacobian that is invertible is trusted and not explored. With the `converged` rule
+/// ([`ExploreStop`]) it then lasts until sigma_min >= `explore_sigma` and the estimate,
+/// averaged over whole dither patterns, has settled (or `explore_max_s` has passed); the
+/// networks then take that average (see [`ExploreStop::Converged`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ExploreState {
+    /// An exploration is under way.
+    pub active: bool,
+    /// When it began, in ns.
+    pub since_ns: Option<u64>,
+    /// Start of the current block (a quarter of the dither pattern, `explore_period_s` / 2),
+    /// in ns.
+    pub block_start_ns: Option<u64>,
+    /// Sum of the network weights over the current block's steps.
+    pub block_sum: [Vec<f64>; 2],
+    /// Steps summed in the current block.
+    pub block_steps: u32,
+    /// Mean weights of the last completed blocks (at most [`ExploreState::BLOCKS`], oldest
+    /// first).
+    pub blocks: Vec<[Vec<f64>; 2]>,
+    /// The relative change between the last two pattern averages, at the last block end.
+    pub last_change: Option<f64>,
+}
+
+impl ExploreState {
+    /// Blocks per dither pattern: u = a [sin(2 pi t / T), cos(3 pi t / T)] repeats after 2 T,
+    /// four blocks of T / 2.
+    pub const PATTERN_BLOCKS: usize = 4;
+    /// Blocks kept: two patterns, the last and the one before it.
+    pub const BLOCKS: usize = 2 * Self::PATTERN_BLOCKS;
+
+    fn mean(blocks: &[[Vec<f64>; 2]]) -> [Vec<f64>; 2] {
+        let n = blocks.len().max(1) as f64;
+        let mut m = [vec![0.0; blocks[0][0].len()], vec![0.0; blocks[0][1].len()]];
+        for b in blocks {
+            for (mi, bi) in m.iter_mut().zip(b) {
+                mi.iter_mut().zip(bi).for_each(|(x, y)| *x += y / n);
+            }
+        }
+        m
+    }
+
+    /// Whether to explore this step under the `converged` rule of [`ExploreStop`]. Accumulates
+    /// the weights of `net`; at the end of each block compares the mean over the last pattern
+    /// with the mean over the pattern before, as Ĵ at q'; when exploration ends on that test
+    /// the networks are set to the last pattern's mean.
+    fn update(
+        &mut self,
+        net: &mut ImageJacobianNet,
+        q: [f64; 2],
+        t_ns: u64,
+        sigma_ok: bool,
+        p: &NavigatorParams,
+    ) -> bool {
+        if !self.active {
+            if sigma_ok {
+                return false;
+            }
+            *self = ExploreState {
+                active: true,
+                since_ns: Some(t_ns),
+                ..ExploreState::default()
+            };
+        }
+        let since = self.since_ns.unwrap_or(t_ns);
+        let start = *self.block_start_ns.get_or_insert(t_ns);
+        let block_ns = Stamp::ns_from_seconds(0.5 * p.explore_period_s).max(1);
+        let mut settled = None;
+        if t_ns >= start.saturating_add(block_ns) && self.block_steps > 0 {
+            let k = 1.0 / self.block_steps as f64;
+            let mean = [0, 1].map(|i| self.block_sum[i].iter().map(|x| x * k).collect());
+            self.blocks.push(mean);
+            if self.blocks.len() > Self::BLOCKS {
+                self.blocks.remove(0);
+            }
+            self.block_start_ns = Some(t_ns);
+            self.block_sum = [Vec::new(), Vec::new()];
+            self.block_steps = 0;
+            if self.blocks.len() == Self::BLOCKS {
+                let (a, b) = self.blocks.split_at(Self::PATTERN_BLOCKS);
+                let (wa, wb) = (Self::mean(a), Self::mean(b));
+                let block = |w: &[Vec<f64>; 2]| {
+                    let mut n = net.clone();
+                    n.weights = w.clone();
+                    let j = n.jacobian(q);
+                    nalgebra::Matrix2::new(j[(0, 0)], j[(0, 1)], j[(1, 0)], j[(1, 1)])
+                };
+                let (ja, jb) = (block(&wa), block(&wb));
+                let n = jb.norm();
+                let change = if n > 0.0 {
+                    (jb - ja).norm() / n
+                } else {
+                    f64::INFINITY
+                };
+                self.last_change = Some(change);
+                if change < p.explore_tolerance {
+                    settled = Some(wb);
+                }
+            }
+        }
+        let timed_out = t_ns >= since.saturating_add(Stamp::ns_from_seconds(p.explore_max_s));
+        if sigma_ok && (settled.is_some() || timed_out) {
+            if let Some(w) = settled {
+                net.weights = w;
+            }
+            *self = ExploreState {
+                last_change: self.last_change,
+                ..ExploreState::default()
+            };
+            return false;
+        }
+        for (sum, w) in self.block_sum.iter_mut().zip(&net.weights) {
+            if sum.len() != w.len() {
+                *sum = vec![0.0; w.len()];
+            }
+            sum.iter_mut().zip(w).for_each(|(x, y)| *x += y);
+        }
+        self.block_steps += 1;
+        true
+    }
 }
 
 /// Per-step telemetry (ViSP style: the error and what produced the command).
@@ -203,6 +332,10 @@ pub struct Telemetry {
     pub jacobian_n: [[f64; 3]; 2],
     /// Smallest singular value of its deflection columns.
     pub jacobian_sigma_min: f64,
+    /// While exploring with the `converged` rule: the relative change between the learned
+    /// deflection Jacobian averaged over the last dither pattern and over the one before, at
+    /// the last block end (dimensionless; see [`crate::params::ExploreStop`]).
+    pub explore_change: Option<f64>,
     /// Frobenius norm of the image network weights.
     pub weight_norm: f64,
     /// Whether the lumen was found in this step's frame (None = no new frame).
@@ -478,7 +611,14 @@ impl Navigator {
         let vmax = self.limits.velocity_max;
         let q = motors.position;
         let q_ok = motors.is_finite();
-        let gains = self.params.gains();
+        // Gamma_W^-1: the exploration's while one is under way (as of the last step), else the
+        // servo's.
+        let gains = if self.state.explore.active {
+            self.params.gains()
+        } else {
+            self.params.servo_gains()
+        };
+        let shape_gains = self.params.shape_gains();
 
         // 1. The feature tracker.
         let mut new_frame = false;
@@ -574,7 +714,7 @@ impl Navigator {
             ) {
                 match self.state.shape.as_mut() {
                     Some(sp) => {
-                        let ob = sp.observe(profile, q, est.stamp.t_ns, vmax, &gains);
+                        let ob = sp.observe(profile, q, est.stamp.t_ns, vmax, &shape_gains);
                         tel.shape_flow_error = ob.flow_error_norm;
                         tel.energy_measured_j = Some(ob.energy_j);
                     }
@@ -609,7 +749,26 @@ impl Navigator {
                 self.state.warm.clear();
             }
             Some(en) if !lost && !faulted && en.iter().all(|v| v.is_finite()) => {
-                let exploring = method.is_adaptive() && smin < self.params.explore_sigma;
+                let sigma_low = smin < self.params.explore_sigma;
+                let sigma_ok = !sigma_low;
+                let exploring = method.is_adaptive()
+                    && match self.params.explore_stop {
+                        ExploreStop::Sigma => {
+                            self.state.explore.active = !sigma_ok;
+                            !sigma_ok
+                        }
+                        ExploreStop::Converged => {
+                            let x = self.state.explore.update(
+                                net,
+                                [q[0], q[1]],
+                                stamp.t_ns,
+                                sigma_ok,
+                                &self.params,
+                            );
+                            tel.explore_change = self.state.explore.last_change.filter(|_| x);
+                            x
+                        }
+                    };
                 let mut scale = insertion_scale(&self.params.insertion, en[0].hypot(en[1]));
                 if exploring && self.params.insertion.require_jacobian {
                     scale = 0.0;

@@ -102,6 +102,50 @@ impl std::str::FromStr for ControlMethod {
     }
 }
 
+/// When the exploration dither of the adaptive laws ends (zero initial weights).
+///
+/// Exploration always lasts while sigma_min of the learned deflection block is below
+/// `explore_sigma` (the pseudo-inverse is unusable there). The question is what else must hold
+/// before the servo takes over, because once it has converged it moves the motors by about
+/// 1 % of their speed limit per step and eq. adaptive, whose rate scales with u^2, learns
+/// almost nothing more: what exploration leaves is the Jacobian the servo keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExploreStop {
+    /// The first rule: stop as soon as sigma_min >= `explore_sigma`. An absolute threshold
+    /// says the estimate is invertible, not that it is right: on the twin (Task 1) it stopped
+    /// at t = 0.57 s with Ĵ at a tenth of the plant's gain (tests/image_jacobian.rs, issue 19).
+    Sigma,
+    /// Stop once the estimate has converged, measured on whole dither patterns. The dither
+    /// u' = a [sin(2 pi t / T), cos(3 pi t / T)] (T = `explore_period_s`) repeats after 2 T.
+    /// An adaptation fast enough to learn within a pattern also follows the pattern's phase:
+    /// on the twin (Task 1, normalised law at Gamma_W^-1 = 600) Ĵ swings by about ±25 % around
+    /// the plant's Jacobian with the dither (the scope lags the motors and the tendons have
+    /// backlash, which a local linear fit over a fraction of a cycle turns into a rotating
+    /// estimate). So the weights are averaged over blocks of T / 2, and at each block end the
+    /// mean over the last pattern (4 blocks) is compared with the mean over the pattern
+    /// before: exploration ends when their deflection blocks of Ĵ at the current q differ by
+    /// less than `explore_tolerance` of the latest one's norm (a relative criterion,
+    /// independent of the plant's gain and of units) and sigma_min >= `explore_sigma`. The
+    /// networks then take the last pattern's mean weights (iterate averaging, Polyak-Ruppert:
+    /// a fast gain for the transient, the average for the estimate; the average over a whole
+    /// period cancels the periodic part of the swing). Exploration ends after `explore_max_s`
+    /// in any case, with the current weights (an estimate that never settles must not hold
+    /// insertion forever). It lasts at least two patterns (4 T) after it starts.
+    #[default]
+    Converged,
+}
+
+impl ExploreStop {
+    /// The name used in scenarios.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExploreStop::Sigma => "sigma",
+            ExploreStop::Converged => "converged",
+        }
+    }
+}
+
 /// Who decides the insertion speed q3dot. Its name appears in every output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -159,8 +203,9 @@ pub struct InsertionPolicy {
     pub centred_error: f64,
     /// Normalised image error above which insertion stops.
     pub stop_error: f64,
-    /// Hold insertion while sigma_min of the learned deflection Jacobian is below
-    /// `NavigatorParams::explore_sigma` (exploring).
+    /// Hold insertion while the controller explores (sigma_min of the learned deflection
+    /// Jacobian below `NavigatorParams::explore_sigma`, and with the `converged` rule until
+    /// the estimate has settled; see [`ExploreStop`]).
     pub require_jacobian: bool,
 }
 
@@ -189,6 +234,21 @@ pub struct NavigatorParams {
     pub mu_y: f64,
     /// Diagonal of Gamma_W^-1, the adaptation gain (eq. adaptive). Paper: identity (1.0).
     pub gamma_w_inv: f64,
+    /// The form of eq. adaptive's update (see [`crate::adaptive::AdaptLaw`]): `normalised`
+    /// (the default since issue 19: stable at any gain) or the paper's `gradient`.
+    pub adapt_law: crate::adaptive::AdaptLaw,
+    /// Diagonal of Gamma_W^-1 while the servo runs (no exploration under way), `None` =
+    /// `gamma_w_inv` throughout. Exploration identifies the Jacobian at `gamma_w_inv`; the
+    /// servo then only needs to follow its slow change along the colon. A servo at rest moves
+    /// its motors within the tendons' dead band (backlash 0.03 rad of motor angle on the
+    /// twin, steps of about 0.001 rad): the feature does not follow, the flow error is -Ĵ u,
+    /// and a fast law shrinks Ĵ toward zero. On the twin (Task 1) the normalised law at 600
+    /// lost q1 -> v from 146 to 11 px/rad within 3.5 s of servoing (tests/image_jacobian.rs).
+    pub gamma_w_inv_servo: Option<f64>,
+    /// Gamma^-1 of the shape predictor's J_s networks (section III.B), `None` = `gamma_w_inv`
+    /// (as before this field existed). The paper's Gamma_W is the image networks' gain; a
+    /// scenario that raises `gamma_w_inv` for the normalised law keeps the shape gain here.
+    pub shape_gamma_inv: Option<f64>,
     /// xi: RBF neurons per network. Paper: 9.
     pub neurons: usize,
     /// mu_c: gain of the velocity law qdot = -mu_c J_c^+ e.
@@ -234,6 +294,16 @@ pub struct NavigatorParams {
     pub explore_amplitude: f64,
     /// Exploration period (a deterministic Lissajous dither of q1, q2), in s.
     pub explore_period_s: f64,
+    /// When exploration ends (see [`ExploreStop`]).
+    pub explore_stop: ExploreStop,
+    /// `converged`: the largest relative change between the learned deflection Jacobian
+    /// averaged over the last dither pattern (2 `explore_period_s`) and over the pattern
+    /// before at which exploration ends (dimensionless). 0.1: half the 20 % accuracy the
+    /// twin's Jacobian test asks of the estimate.
+    pub explore_tolerance: f64,
+    /// `converged`: exploration ends after this long even if the estimate still changes
+    /// (provided sigma_min >= `explore_sigma`), in s.
+    pub explore_max_s: f64,
     /// Prediction interval dt of the MPC when the step period is unknown (first step), in s.
     pub default_dt_s: f64,
     /// Shape grid cell length for the shape predictor, in m. 2 mm: finer than the insertion
@@ -258,6 +328,9 @@ impl Default for NavigatorParams {
             mu_e: 0.01,
             mu_y: 0.2,
             gamma_w_inv: 1.0,
+            adapt_law: crate::adaptive::AdaptLaw::Normalised,
+            shape_gamma_inv: None,
+            gamma_w_inv_servo: None,
             neurons: 9,
             mu_c: 1.0,
             insertion: InsertionPolicy::default(),
@@ -278,6 +351,9 @@ impl Default for NavigatorParams {
             explore_sigma: 0.15,
             explore_amplitude: 0.3,
             explore_period_s: 2.0,
+            explore_stop: ExploreStop::Converged,
+            explore_tolerance: 0.1,
+            explore_max_s: 20.0,
             default_dt_s: 1.0 / 30.0,
             shape_cell_m: 0.002,
             shape_process_var: 1e-2,
@@ -302,6 +378,26 @@ impl NavigatorParams {
             gamma_inv: self.gamma_w_inv,
             leak: self.weight_leak,
             bound: self.weight_bound,
+            law: self.adapt_law,
+        }
+    }
+
+    /// The image networks' gains while the servo runs: [`NavigatorParams::gains`] with
+    /// `gamma_w_inv_servo` (if set).
+    pub fn servo_gains(&self) -> crate::adaptive::AdaptGains {
+        crate::adaptive::AdaptGains {
+            gamma_inv: self.gamma_w_inv_servo.unwrap_or(self.gamma_w_inv),
+            ..self.gains()
+        }
+    }
+
+    /// The gains of the shape predictor's J_s adaptation: those of [`NavigatorParams::gains`]
+    /// with `shape_gamma_inv` (if set) and the plain gradient law.
+    pub fn shape_gains(&self) -> crate::adaptive::AdaptGains {
+        crate::adaptive::AdaptGains {
+            gamma_inv: self.shape_gamma_inv.unwrap_or(self.gamma_w_inv),
+            law: crate::adaptive::AdaptLaw::Gradient,
+            ..self.gains()
         }
     }
 
@@ -335,6 +431,14 @@ impl NavigatorParams {
         pos("weight_bound", self.weight_bound)?;
         pos("pinv_sigma_min", self.pinv_sigma_min)?;
         pos("explore_period_s", self.explore_period_s)?;
+        pos("explore_tolerance", self.explore_tolerance)?;
+        pos("explore_max_s", self.explore_max_s)?;
+        if let Some(g) = self.shape_gamma_inv {
+            pos("shape_gamma_inv", g)?;
+        }
+        if let Some(g) = self.gamma_w_inv_servo {
+            pos("gamma_w_inv_servo", g)?;
+        }
         pos("default_dt_s", self.default_dt_s)?;
         pos("mpc.energy_scale_j", self.mpc.energy_scale_j)?;
         pos("shape_cell_m", self.shape_cell_m)?;

@@ -168,12 +168,15 @@ fn keeps_the_lumen_centred_while_inserting_along_a_curved_lumen() {
 
 #[test]
 fn zero_initial_jacobian_explores_then_converges() {
-    // Zero weights (no a-priori model), Gamma_W^-1 = 30 I.
+    // Zero weights (no a-priori model), Gamma_W^-1 = 600 I with the normalised law (the
+    // scenarios' gain since issue 19; at the former 30 the default `converged` rule needs
+    // about 20 s here, and the former sigma rule took 587 steps and left J^ 60 % off: see
+    // `exploration_ends_with_an_identified_jacobian`).
     // Insertion off: the test is about learning from nothing and centring.
     let mut p = NavigatorParams {
         method: ControlMethod::VisualMpc,
         initial_jacobian: None,
-        gamma_w_inv: 30.0,
+        gamma_w_inv: 600.0,
         ..params()
     };
     p.insertion.max_speed_m_s = 0.0;
@@ -208,6 +211,67 @@ fn zero_initial_jacobian_explores_then_converges() {
         mean_flow(&steps[..30]),
         mean_flow(tail)
     );
+}
+
+/// Issue 19 on this plant: what exploration leaves is the Jacobian the servo keeps (a servo at
+/// rest moves too little for eq. adaptive to learn more). Zero weights, no insertion; Ĵ's
+/// deflection block at the first servo step against the plant's: relative Frobenius error
+/// and exploration time. Returns (error, steps explored).
+fn explored_jacobian_error(p: NavigatorParams) -> (f64, usize) {
+    let mut p = NavigatorParams {
+        method: ControlMethod::VisualMpc,
+        initial_jacobian: None,
+        ..p
+    };
+    p.insertion.max_speed_m_s = 0.0;
+    let mut nav = navigator(p);
+    let mut plant = Plant::new([0.3, 0.2], [0.0, 0.0, 0.0]);
+    for k in 0..30 * 30 {
+        let q = plant.q;
+        let s = nav.step_feature(
+            endotwin_hal::Stamp::new(plant.t_ns, 0),
+            &plant.motors(),
+            Some(plant.observe()),
+            None,
+        );
+        if s.telemetry.law == Law::Mpc {
+            let (j, t) = (s.telemetry.jacobian_n, true_jacobian(q));
+            let d: f64 = (0..2)
+                .flat_map(|i| (0..2).map(move |a| (i, a)))
+                .map(|(i, a)| (j[i][a] - t[i][a]).powi(2))
+                .sum();
+            let n: f64 = (0..2)
+                .flat_map(|i| (0..2).map(move |a| (i, a)))
+                .map(|(i, a)| t[i][a].powi(2))
+                .sum();
+            return ((d / n).sqrt(), k);
+        }
+        plant.advance(s.command.velocity, 1.0 / 30.0);
+    }
+    panic!("still exploring after 30 s");
+}
+
+#[test]
+fn exploration_ends_with_an_identified_jacobian() {
+    // The default: the normalised law at the scenarios' Gamma_W^-1 = 600, exploration until
+    // the estimate has converged.
+    let (new, new_k) = explored_jacobian_error(NavigatorParams {
+        gamma_w_inv: 600.0,
+        ..params()
+    });
+    // The former rule: the paper's gradient law at 30, exploration until sigma_min >= 0.15.
+    let (old, old_k) = explored_jacobian_error(NavigatorParams {
+        gamma_w_inv: 30.0,
+        adapt_law: endotwin_controller::AdaptLaw::Gradient,
+        explore_stop: endotwin_controller::ExploreStop::Sigma,
+        ..params()
+    });
+    eprintln!(
+        "relative error of J^ when the servo starts: converged rule {new:.3} after {new_k} \
+         steps, sigma rule {old:.3} after {old_k} steps"
+    );
+    assert!(new < 0.2, "converged rule: {new}");
+    assert!(old > 0.5, "the sigma rule is expected to stop early: {old}");
 }
 
 #[test]

@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use endotwin_controller::adaptive::{AdaptGains, ImageJacobianNet};
+use endotwin_controller::adaptive::{AdaptGains, AdaptLaw, ImageJacobianNet};
 use endotwin_controller::mpc::{self, MpcParams, MpcProblem, ShapeTerm};
 use endotwin_controller::rbf::RbfBasis;
 use endotwin_controller::shape::{ElasticEnergy, ElasticModel, ShapeEstimate};
@@ -88,6 +88,7 @@ fn trained_predictor() -> (ShapePredictor, Vec<f64>) {
         gamma_inv: 30.0,
         leak: 0.0,
         bound: 1e6,
+        law: AdaptLaw::Gradient,
     };
     let q0 = [0.0, 0.0, 0.2];
     let p0 = ShapeProfile::from_estimate(&shape_at(q0, 0), &elastic(), 0.01).unwrap();
