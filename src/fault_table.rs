@@ -35,7 +35,9 @@ impl Default for TableConfig {
     fn default() -> Self {
         Self {
             advance_m: 0.10,
-            onset_s: 6.0,
+            // After the exploration from zero weights (about 10.3 s on the tasks since issue 19;
+            // an insertion motor that is not commanded cannot be seen to stall).
+            onset_s: 12.0,
             duration_s: 3.0,
             time_limit_s: 60.0,
         }
