@@ -35,9 +35,7 @@ impl Default for TableConfig {
     fn default() -> Self {
         Self {
             advance_m: 0.10,
-            // After the exploration from zero weights (about 10.3 s on the tasks since issue 19;
-            // an insertion motor that is not commanded cannot be seen to stall).
-            onset_s: 12.0,
+            onset_s: 6.0,
             duration_s: 3.0,
             time_limit_s: 60.0,
         }

@@ -1,5 +1,5 @@
 //! Every fault class of `[faults]` in a short CI run: `endotwin faults`' own rows
-//! (`fault_table::run`) on Task 3 with a 30 mm goal, one episode of 2.5 s at t = 11 s. Each run
+//! (`fault_table::run`) on Task 3 with a 30 mm goal, one episode of 2.5 s at t = 1 s. Each run
 //! must complete or stop safely, with no command beyond a limit and none non-finite, and each
 //! fault that the supervisor is built to see must be seen during its episode.
 
@@ -17,14 +17,11 @@ const SILENT: [&str; 3] = ["none", "wheel_slip", "command_latency"];
 fn every_fault_class_is_survived_and_the_detectable_ones_are_detected() {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let base = Scenario::load(&dir.join("task3.toml")).expect("task3 loads");
-    // The episode starts after the exploration from zero weights (about 10.3 s on Task 3 since
-    // issue 19; it was ~1 s): while exploring the insertion motor is not commanded, so its
-    // stall cannot be seen.
     let t = TableConfig {
         advance_m: 0.03,
-        onset_s: 11.0,
+        onset_s: 1.0,
         duration_s: 2.5,
-        time_limit_s: 30.0,
+        time_limit_s: 20.0,
     };
     let rows = run(&base, dir, &t, |r| {
         eprintln!(

@@ -47,6 +47,12 @@
 //!   error 0.176, 0.191, 0.154, 0.162 (worst 0.191, little margin). What is left is mostly
 //!   that J_fd varies by 30 % over the servo's range of q while Ĵ is nearly flat (the
 //!   networks learned where the dither took them), and small positive off-diagonals.
+//! * Opt-in: the scenarios keep the paper's gradient law at 30 and the sigma rule, which this
+//!   test sets explicitly (`scenario()`). With the repair the closed loop got worse on shortened
+//!   Tasks 1-2 (exploration adds ~9 s and ~550 mm of tip path, and the visual MPC chatters: its
+//!   damping rho_u, rho_d was chosen against the old, ten-times-too-small Ĵ and is now ~100 x
+//!   weaker relative to the image term; docs/measurements.md). Making it the default needs the
+//!   MPC damping re-derived for the identified Ĵ and Table I re-run.
 //! * The q3 column is small and branch-dependent in the twin (J_fd from -27 to -546 px/m,
 //!   under 1 px per mm of insertion); it is reported, not compared.
 
@@ -100,6 +106,15 @@ fn scenario() -> (Scenario, &'static Path) {
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
     s.depth.source = endotwin::scenario::DepthSource::Oracle;
     s.goal.time_limit_s = RUN_S;
+    // The identification repair of issue 19, which the scenarios do not use yet (the MPCs'
+    // damping was set against the old estimate; docs/paper-map.md): the normalised law at
+    // Gamma_W^-1 = 600 while exploring, exploration until the pattern-averaged estimate has
+    // converged, 30 once the servo runs and for the shape predictor (controller/src/params.rs).
+    s.controller.adapt_law = endotwin_controller::AdaptLaw::Normalised;
+    s.controller.explore_stop = endotwin_controller::ExploreStop::Converged;
+    s.controller.gamma_w_inv = 600.0;
+    s.controller.gamma_w_inv_servo = Some(30.0);
+    s.controller.shape_gamma_inv = Some(30.0);
     (s, dir)
 }
 

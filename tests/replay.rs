@@ -19,9 +19,7 @@ fn scenario(method: endotwin_controller::Method) -> (Scenario, &'static Path) {
     // oracle reads the renderer's truth through a tap outside the frame).
     s.depth.source = DepthSource::Shading;
     s.controller.method = method;
-    // Long enough for the exploration from zero weights to end (it lasts at least two dither
-    // patterns, 8 s, with the `converged` rule) and the servo to steer and insert.
-    s.goal.time_limit_s = 12.0;
+    s.goal.time_limit_s = 3.0;
     (s, dir)
 }
 

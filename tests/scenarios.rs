@@ -36,31 +36,13 @@ fn check(task: u32, method: Method) {
         "{label}: T_in {} s",
         m.t_in_s
     );
-    // L_et includes the exploration from zero weights, which since issue 19 lasts until the
-    // identified Jacobian has converged (about 10 s of dither, ~550 mm of tip path on Tasks 1-2,
-    // against ~1 s and ~100 mm before). The visual MPC then chatters: its damping
-    // (scenarios/task*.toml, rho_u, rho_d) was set while Ĵ was 7-11 x too small, and with the
-    // identified Ĵ it is 50-100 x weaker relative to the image term (Tasks 1-2: servo-phase
-    // L_et 1110-1370 mm, 8 reversals/s, against 280-290 mm before). Open: the damping for the
-    // identified Ĵ (a diagnostic with both weights x100 removed the chatter, servo L_et
-    // 155-190 mm, but doubled the image error). The bounds hold the measured values with margin.
-    let l_et_max = if method == Method::Planning {
-        1500.0
-    } else {
-        2500.0
-    };
     assert!(
-        m.l_et_mm > 90.0 && m.l_et_mm < l_et_max,
+        m.l_et_mm > 90.0 && m.l_et_mm < 600.0,
         "{label}: L_et {} mm",
         m.l_et_mm
     );
-    // The mean over the whole run includes the exploration, whose dither swings the image by
-    // about ±0.3 half-widths for ~10 s of a ~20 s run since issue 19 (~1 s before); the servo
-    // phase alone is below the former figures for planning (Task 1: 0.089 mm against 0.129 mm)
-    // and above them for the chattering visual MPC (0.204 mm against 0.045 mm). Measured
-    // 0.18-0.27 (before: 0.06-0.15).
     assert!(
-        m.e_norm.mean < 0.3,
+        m.e_norm.mean < 0.2,
         "{label}: mean normalised image error {}",
         m.e_norm.mean
     );

@@ -32,13 +32,9 @@ fn task1_navigates_on_vden_depth_to_a_shortened_goal() {
     let m = r.metrics;
     assert_eq!(m.depth_source, "vden");
     assert!(m.success, "navigation on VDEN depth: {} ({m:?})", m.reason);
-    // 10 s of insertion plus the exploration from zero weights (about 10 s since issue 19: until
-    // the identified Jacobian has converged).
-    assert!(m.t_in_s > 4.0 && m.t_in_s < 30.0, "T_in {} s", m.t_in_s);
-    // The whole run's mean includes the exploration's dither (about ±0.3 half-widths for ~10 s
-    // since issue 19): 0.209 with VDEN on an AMD EPYC (tests/scenarios.rs has the oracle's).
+    assert!(m.t_in_s > 4.0 && m.t_in_s < 20.0, "T_in {} s", m.t_in_s);
     assert!(
-        m.e_norm.mean < 0.3,
+        m.e_norm.mean < 0.2,
         "mean normalised image error {}",
         m.e_norm.mean
     );

@@ -37,7 +37,7 @@ use crate::rbf::RbfBasis;
 ///   default basis) that is Gamma_W^-1 ≈ 600, and a sample is removed in one step (fraction 1)
 ///   at about 300: the gain that can be used is bounded by the largest motion the law will
 ///   ever see.
-/// * `normalised` (the default): W_i += g s_i phi^T / (1 + kappa |phi|^2) with
+/// * `normalised` (opt-in, see `NavigatorParams::adapt_law`): W_i += g s_i phi^T / (1 + kappa |phi|^2) with
 ///   kappa = g mu_y. This is the implicit (backward) Euler step of the same gradient flow, and
 ///   equally the normalised LMS update W_i += s_i phi^T / (mu_y (eps + |phi|^2)) with
 ///   regulariser eps = 1 / kappa: the a-posteriori flow error of the sample is its a-priori
@@ -51,9 +51,9 @@ use crate::rbf::RbfBasis;
 #[serde(rename_all = "kebab-case")]
 pub enum AdaptLaw {
     /// The paper's eq. adaptive as written (explicit Euler of the gradient law).
+    #[default]
     Gradient,
     /// The normalised (implicit-Euler, NLMS) form of eq. adaptive.
-    #[default]
     Normalised,
 }
 

@@ -115,6 +115,7 @@ pub enum ExploreStop {
     /// The first rule: stop as soon as sigma_min >= `explore_sigma`. An absolute threshold
     /// says the estimate is invertible, not that it is right: on the twin (Task 1) it stopped
     /// at t = 0.57 s with Ĵ at a tenth of the plant's gain (tests/image_jacobian.rs, issue 19).
+    #[default]
     Sigma,
     /// Stop once the estimate has converged, measured on whole dither patterns. The dither
     /// u' = a [sin(2 pi t / T), cos(3 pi t / T)] (T = `explore_period_s`) repeats after 2 T.
@@ -132,7 +133,6 @@ pub enum ExploreStop {
     /// period cancels the periodic part of the swing). Exploration ends after `explore_max_s`
     /// in any case, with the current weights (an estimate that never settles must not hold
     /// insertion forever). It lasts at least two patterns (4 T) after it starts.
-    #[default]
     Converged,
 }
 
@@ -234,8 +234,11 @@ pub struct NavigatorParams {
     pub mu_y: f64,
     /// Diagonal of Gamma_W^-1, the adaptation gain (eq. adaptive). Paper: identity (1.0).
     pub gamma_w_inv: f64,
-    /// The form of eq. adaptive's update (see [`crate::adaptive::AdaptLaw`]): `normalised`
-    /// (the default since issue 19: stable at any gain) or the paper's `gradient`.
+    /// The form of eq. adaptive's update (see [`crate::adaptive::AdaptLaw`]): the paper's
+    /// `gradient` (the default) or `normalised` (stable at any gain; with `explore_stop =
+    /// "converged"` it identifies the twin's Jacobian within 20 %, tests/image_jacobian.rs, but
+    /// the MPCs' damping was set against the old, small estimate and the closed loop chatters
+    /// with it: opt-in until that is re-derived, docs/paper-map.md).
     pub adapt_law: crate::adaptive::AdaptLaw,
     /// Diagonal of Gamma_W^-1 while the servo runs (no exploration under way), `None` =
     /// `gamma_w_inv` throughout. Exploration identifies the Jacobian at `gamma_w_inv`; the
@@ -328,7 +331,7 @@ impl Default for NavigatorParams {
             mu_e: 0.01,
             mu_y: 0.2,
             gamma_w_inv: 1.0,
-            adapt_law: crate::adaptive::AdaptLaw::Normalised,
+            adapt_law: crate::adaptive::AdaptLaw::Gradient,
             shape_gamma_inv: None,
             gamma_w_inv_servo: None,
             neurons: 9,
@@ -351,7 +354,7 @@ impl Default for NavigatorParams {
             explore_sigma: 0.15,
             explore_amplitude: 0.3,
             explore_period_s: 2.0,
-            explore_stop: ExploreStop::Converged,
+            explore_stop: ExploreStop::Sigma,
             explore_tolerance: 0.1,
             explore_max_s: 20.0,
             default_dt_s: 1.0 / 30.0,

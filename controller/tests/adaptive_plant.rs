@@ -168,15 +168,13 @@ fn keeps_the_lumen_centred_while_inserting_along_a_curved_lumen() {
 
 #[test]
 fn zero_initial_jacobian_explores_then_converges() {
-    // Zero weights (no a-priori model), Gamma_W^-1 = 600 I with the normalised law (the
-    // scenarios' gain since issue 19; at the former 30 the default `converged` rule needs
-    // about 20 s here, and the former sigma rule took 587 steps and left J^ 60 % off: see
-    // `exploration_ends_with_an_identified_jacobian`).
+    // Zero weights (no a-priori model), Gamma_W^-1 = 30 I (the default sigma rule; it leaves
+    // J^ 60 % off: see `exploration_ends_with_an_identified_jacobian`).
     // Insertion off: the test is about learning from nothing and centring.
     let mut p = NavigatorParams {
         method: ControlMethod::VisualMpc,
         initial_jacobian: None,
-        gamma_w_inv: 600.0,
+        gamma_w_inv: 30.0,
         ..params()
     };
     p.insertion.max_speed_m_s = 0.0;
@@ -253,13 +251,15 @@ fn explored_jacobian_error(p: NavigatorParams) -> (f64, usize) {
 
 #[test]
 fn exploration_ends_with_an_identified_jacobian() {
-    // The default: the normalised law at the scenarios' Gamma_W^-1 = 600, exploration until
-    // the estimate has converged.
+    // The repair of issue 19 (opt-in): the normalised law at Gamma_W^-1 = 600, exploration
+    // until the estimate has converged.
     let (new, new_k) = explored_jacobian_error(NavigatorParams {
         gamma_w_inv: 600.0,
+        adapt_law: endotwin_controller::AdaptLaw::Normalised,
+        explore_stop: endotwin_controller::ExploreStop::Converged,
         ..params()
     });
-    // The former rule: the paper's gradient law at 30, exploration until sigma_min >= 0.15.
+    // The default rule: the paper's gradient law at 30, exploration until sigma_min >= 0.15.
     let (old, old_k) = explored_jacobian_error(NavigatorParams {
         gamma_w_inv: 30.0,
         adapt_law: endotwin_controller::AdaptLaw::Gradient,
