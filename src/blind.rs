@@ -15,17 +15,14 @@ use endotwin_controller::loops::{
 use endotwin_hal::{FbgInterrogator, MotorCommand, Motors, Stamp};
 use serde::Serialize;
 
-use crate::metrics::{LoopMetrics, LOW_EFFICIENCY};
+use crate::metrics::{
+    LoopMetrics, FTL_STEP_M, LOOP_EFFICIENCY_WINDOW_M as FTL_WINDOW_M, LOW_EFFICIENCY,
+};
 use crate::scenario::Scenario;
 use crate::twin_run::{elastic_model, twin_config};
 
 /// Shaft insertion over which a low efficiency makes a loop, m (issue 17: 100 mm).
 pub const LOOP_MIN_INSERTION_M: f64 = 0.10;
-
-/// Window of insertion of the follow-the-leader detector, m (the efficiency's 50 mm).
-pub const FTL_WINDOW_M: f64 = 0.05;
-/// Arc-length step at which the follow-the-leader detector compares shapes, m.
-pub const FTL_STEP_M: f64 = 0.01;
 
 /// One blind push.
 #[derive(Debug, Clone, Serialize)]
@@ -204,8 +201,9 @@ pub fn run_one(
         stall_fbg_s: None,
         stall_ftl_true_s: None,
     };
-    let mut ftl_fbg = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M);
-    let mut ftl_true = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M);
+    let active_m = s.endoscope.active_length_m;
+    let mut ftl_fbg = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M, active_m);
+    let mut ftl_true = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M, active_m);
     let mut true_s: Vec<f64> = Vec::new();
     let mut last_fbg: Vec<[f64; 3]> = Vec::new();
     for k in 1..=steps {

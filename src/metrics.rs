@@ -213,10 +213,28 @@ pub struct LoopMetrics {
     pub min_insertion_efficiency: Option<f64>,
     /// Longest shaft insertion over which the efficiency stayed below 0.3, mm.
     pub max_low_efficiency_insertion_mm: f64,
+    /// First time the efficiency fell below 0.3 (the tip stalled), s.
+    pub stall_true_s: Option<f64>,
+    /// The robot's view: the lowest follow-the-leader efficiency of the FBG shape against the
+    /// wheels' encoder ([`endotwin_controller::loops::FollowTheLeader`], 50 mm window).
+    pub min_ftl_efficiency_fbg: Option<f64>,
+    /// Longest insertion (encoder) over which the FBG follow-the-leader efficiency stayed
+    /// below 0.3, mm.
+    pub max_low_ftl_efficiency_fbg_insertion_mm: f64,
+    /// First time the FBG follow-the-leader efficiency fell below 0.3 (the robot's detection
+    /// of a stall), s. Lags `stall_true_s` while the tip carries a mobile colon ahead of a
+    /// shaft that still slides along its own path (docs/tissue.md).
+    pub stall_fbg_s: Option<f64>,
     #[serde(skip)]
     eff: endotwin_controller::loops::InsertionEfficiency,
     #[serde(skip)]
     low_since_m: Option<f64>,
+    #[serde(skip)]
+    elapsed_s: f64,
+    #[serde(skip)]
+    ftl: endotwin_controller::loops::FollowTheLeader,
+    #[serde(skip)]
+    ftl_low_since_m: Option<f64>,
 }
 
 impl Default for LoopMetrics {
@@ -227,8 +245,19 @@ impl Default for LoopMetrics {
             looped_s: 0.0,
             min_insertion_efficiency: None,
             max_low_efficiency_insertion_mm: 0.0,
+            stall_true_s: None,
+            min_ftl_efficiency_fbg: None,
+            max_low_ftl_efficiency_fbg_insertion_mm: 0.0,
+            stall_fbg_s: None,
             eff: endotwin_controller::loops::InsertionEfficiency::new(LOOP_EFFICIENCY_WINDOW_M),
             low_since_m: None,
+            elapsed_s: 0.0,
+            ftl: endotwin_controller::loops::FollowTheLeader::new(
+                LOOP_EFFICIENCY_WINDOW_M,
+                FTL_STEP_M,
+                0.0,
+            ),
+            ftl_low_since_m: None,
         }
     }
 }
@@ -239,7 +268,23 @@ pub const LOOP_EFFICIENCY_WINDOW_M: f64 = 0.05;
 /// Efficiency below which the shaft counts as looping rather than advancing the tip.
 pub const LOW_EFFICIENCY: f64 = 0.3;
 
+/// Arc-length step at which the follow-the-leader detector compares shapes, m.
+pub const FTL_STEP_M: f64 = 0.01;
+
 impl LoopMetrics {
+    /// Loop metrics for a scope whose distal `active_length_m` is steered (left out of the
+    /// follow-the-leader comparison: the controller moves it on purpose).
+    pub fn for_scope(active_length_m: f64) -> Self {
+        Self {
+            ftl: endotwin_controller::loops::FollowTheLeader::new(
+                LOOP_EFFICIENCY_WINDOW_M,
+                FTL_STEP_M,
+                active_length_m,
+            ),
+            ..Default::default()
+        }
+    }
+
     /// Adds one control step: the true shaft shape (joint points, proximal first), the shaft's
     /// insertion and the tip's progress along the centreline; returns (loops now, efficiency).
     pub fn push(
@@ -260,11 +305,13 @@ impl LoopMetrics {
         if !loops.is_empty() {
             self.looped_s += dt_s;
         }
+        self.elapsed_s += dt_s;
         let e = self.eff.push(insertion_m, progress_m);
         if let Some(v) = e {
             self.min_insertion_efficiency =
                 Some(self.min_insertion_efficiency.map_or(v, |m: f64| m.min(v)));
             if v < LOW_EFFICIENCY {
+                self.stall_true_s.get_or_insert(self.elapsed_s);
                 // The low stretch started a window before the first low reading.
                 let start = *self
                     .low_since_m
@@ -277,5 +324,31 @@ impl LoopMetrics {
             }
         }
         (loops, e)
+    }
+
+    /// Adds the step's FBG-reconstructed shape (node positions and arc lengths from the
+    /// proximal end) and the wheels' encoder insertion, after [`LoopMetrics::push`] of the same
+    /// step; returns the follow-the-leader efficiency once a window has been inserted.
+    pub fn push_fbg(
+        &mut self,
+        points_m: &[[f64; 3]],
+        s_m: &[f64],
+        encoder_insertion_m: f64,
+    ) -> Option<f64> {
+        self.ftl.push(points_m, s_m, encoder_insertion_m);
+        let v = self.ftl.efficiency()?;
+        self.min_ftl_efficiency_fbg = Some(self.min_ftl_efficiency_fbg.map_or(v, |m| m.min(v)));
+        if v < LOW_EFFICIENCY {
+            self.stall_fbg_s.get_or_insert(self.elapsed_s);
+            let start = *self
+                .ftl_low_since_m
+                .get_or_insert(encoder_insertion_m - LOOP_EFFICIENCY_WINDOW_M);
+            self.max_low_ftl_efficiency_fbg_insertion_mm = self
+                .max_low_ftl_efficiency_fbg_insertion_mm
+                .max((encoder_insertion_m - start) * 1e3);
+        } else {
+            self.ftl_low_since_m = None;
+        }
+        Some(v)
     }
 }

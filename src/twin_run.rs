@@ -321,6 +321,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         seed: s.seed,
         goal_m,
         e_mm_per_unit: 1.2,
+        loops: crate::metrics::LoopMetrics::for_scope(s.endoscope.active_length_m),
         ..Default::default()
     };
     let mut trace = String::with_capacity(1 << 20);
@@ -401,6 +402,11 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
             truth.progress_m,
             dt_s,
         );
+        if let Some(est) = &r.step.shape {
+            metrics
+                .loops
+                .push_fbg(&est.points_m, &est.s_m, r.frame.motors.position[2]);
+        }
         max_pen = max_pen.max(truth.max_penetration_m);
         metrics.progress_m = truth.progress_m;
         metrics.insertion_m = truth.insertion_m;

@@ -294,7 +294,9 @@ fn inserted_part(points: &[[f64; 3]], s_m: &[f64], s_entry_m: f64, step_m: f64) 
 /// The follow-the-leader residual of the inserted shaft (see the module docs): push the shaft's
 /// shape each control step; the residual is the largest distance between the inserted shaft now
 /// and the inserted shaft of one window of insertion ago, point by point at equal arc length
-/// from the entry, over the part that was inserted then.
+/// from the entry, over the part that was inserted then less its distal `exclude_tip_m` (the
+/// steerable section, which the controller moves on purpose; the paper's fbgCons2 likewise
+/// applies follow-the-leader to the passive part only).
 ///
 /// The shapes must be given in a frame that does not turn with the insertion: the FBG
 /// reconstruction's base frame does not, as long as the shaft outside the body is held straight
@@ -303,17 +305,23 @@ fn inserted_part(points: &[[f64; 3]], s_m: &[f64], s_entry_m: f64, step_m: f64) 
 pub struct FollowTheLeader {
     window_m: f64,
     step_m: f64,
+    exclude_tip_m: f64,
     /// (insertion, inserted shape resampled from the entry) with strictly increasing insertion.
     hist: VecDeque<(f64, Vec<[f64; 3]>)>,
 }
 
 impl FollowTheLeader {
     /// A tracker over `window_m` of insertion (50 mm: the efficiency's window), comparing shapes
-    /// every `step_m` of arc length.
-    pub fn new(window_m: f64, step_m: f64) -> Self {
+    /// every `step_m` of arc length, leaving out the distal `exclude_tip_m` (the active section).
+    pub fn new(window_m: f64, step_m: f64, exclude_tip_m: f64) -> Self {
         Self {
             window_m: window_m.max(1e-6),
             step_m: step_m.max(1e-4),
+            exclude_tip_m: if exclude_tip_m.is_finite() {
+                exclude_tip_m.max(0.0)
+            } else {
+                0.0
+            },
             hist: VecDeque::new(),
         }
     }
@@ -353,9 +361,12 @@ impl FollowTheLeader {
         if q1 - q0 + 1e-12 < self.window_m {
             return None;
         }
+        let skip = (self.exclude_tip_m / self.step_m).ceil() as usize;
+        let n = old.len().saturating_sub(skip).max(1);
         Some(
             old.iter()
                 .zip(now.iter())
+                .take(n)
                 .map(|(a, b)| norm(sub(*a, *b)))
                 .fold(0.0, f64::max),
         )
@@ -482,7 +493,7 @@ mod tests {
                 .collect();
             (pts, s)
         };
-        let mut ftl = FollowTheLeader::new(0.05, 0.01);
+        let mut ftl = FollowTheLeader::new(0.05, 0.01, 0.0);
         let mut last = None;
         for k in 0..=100 {
             let ins = 0.2 + 0.002 * k as f64;
@@ -494,7 +505,7 @@ mod tests {
         assert!(ftl.efficiency().unwrap() > 0.98);
         // The tip stalls at 0.4 m along the path while 60 mm more shaft is pushed in: the
         // shaft bows out.
-        let mut ftl = FollowTheLeader::new(0.05, 0.01);
+        let mut ftl = FollowTheLeader::new(0.05, 0.01, 0.0);
         for k in 0..=30 {
             let ins = 0.4 + 0.002 * k as f64;
             let (p, s) = fibre(ins, 0.4, 0.5 * (ins - 0.4));
