@@ -310,18 +310,14 @@ impl LoopMetrics {
         if let Some(v) = e {
             self.min_insertion_efficiency =
                 Some(self.min_insertion_efficiency.map_or(v, |m: f64| m.min(v)));
-            if v < LOW_EFFICIENCY {
-                self.stall_true_s.get_or_insert(self.elapsed_s);
-                // The low stretch started a window before the first low reading.
-                let start = *self
-                    .low_since_m
-                    .get_or_insert(insertion_m - LOOP_EFFICIENCY_WINDOW_M);
-                self.max_low_efficiency_insertion_mm = self
-                    .max_low_efficiency_insertion_mm
-                    .max((insertion_m - start) * 1e3);
-            } else {
-                self.low_since_m = None;
-            }
+            low_stretch(
+                v,
+                insertion_m,
+                self.elapsed_s,
+                &mut self.low_since_m,
+                &mut self.stall_true_s,
+                &mut self.max_low_efficiency_insertion_mm,
+            );
         }
         (loops, e)
     }
@@ -338,17 +334,35 @@ impl LoopMetrics {
         self.ftl.push(points_m, s_m, encoder_insertion_m);
         let v = self.ftl.efficiency()?;
         self.min_ftl_efficiency_fbg = Some(self.min_ftl_efficiency_fbg.map_or(v, |m| m.min(v)));
-        if v < LOW_EFFICIENCY {
-            self.stall_fbg_s.get_or_insert(self.elapsed_s);
-            let start = *self
-                .ftl_low_since_m
-                .get_or_insert(encoder_insertion_m - LOOP_EFFICIENCY_WINDOW_M);
-            self.max_low_ftl_efficiency_fbg_insertion_mm = self
-                .max_low_ftl_efficiency_fbg_insertion_mm
-                .max((encoder_insertion_m - start) * 1e3);
-        } else {
-            self.ftl_low_since_m = None;
-        }
+        low_stretch(
+            v,
+            encoder_insertion_m,
+            self.elapsed_s,
+            &mut self.ftl_low_since_m,
+            &mut self.stall_fbg_s,
+            &mut self.max_low_ftl_efficiency_fbg_insertion_mm,
+        );
         Some(v)
+    }
+}
+
+/// One efficiency reading `v` at `insertion_m` and time `t_s`: while it is below
+/// [`LOW_EFFICIENCY`] the low stretch grows (it started a window before its first low reading,
+/// kept in `since_m`), `first_s` keeps the time of the first low reading and `longest_mm` the
+/// longest stretch, in mm; a reading at or above it ends the stretch.
+fn low_stretch(
+    v: f64,
+    insertion_m: f64,
+    t_s: f64,
+    since_m: &mut Option<f64>,
+    first_s: &mut Option<f64>,
+    longest_mm: &mut f64,
+) {
+    if v < LOW_EFFICIENCY {
+        first_s.get_or_insert(t_s);
+        let start = *since_m.get_or_insert(insertion_m - LOOP_EFFICIENCY_WINDOW_M);
+        *longest_mm = longest_mm.max((insertion_m - start) * 1e3);
+    } else {
+        *since_m = None;
     }
 }
