@@ -98,8 +98,15 @@ fn short_task1(dir: &Path) -> PathBuf {
     p
 }
 
+/// The robot-against-emulator comparison runs in scaled real time: its figures depend on the
+/// CPU it gets, so the other closed-loop test of this binary does not run beside it. With the
+/// two side by side on a 2-core machine one run gave a robot mean ||e|| of 28 px (tolerance
+/// 26 px); others 7-15 px.
+static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn robot_against_emulator_matches_the_twin_run() {
+    let _real_time = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = std::env::temp_dir().join(format!("endotwin-robot-test-{}", std::process::id()));
     let _ = fs::remove_dir_all(&dir);
     fs::create_dir_all(&dir).unwrap();
@@ -542,6 +549,7 @@ fn steps_with_dropped_replies(lost: u32) -> Vec<(u32, bool, bool, bool)> {
 
 #[test]
 fn missed_servo_replies_are_ridden_through_up_to_the_limit_then_halt() {
+    let _real_time = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
     for lost in 1..=3u32 {
         let steps = steps_with_dropped_replies(lost);
         let max_streak = steps.iter().map(|s| s.0).max().unwrap();
