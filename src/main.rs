@@ -312,7 +312,7 @@ enum ValidateWhat {
     Physics,
     /// FBG reconstruction against the twin's truth in Task 3 (and analytic shapes).
     Fbg,
-    /// The compliant colon: wall indentation law, tethered chain, energy over a load cycle.
+    /// The compliant colon: wall indentation law, tethered chain and beam, energy over a load cycle.
     Tissue,
 }
 

@@ -614,6 +614,8 @@ pub fn field_doc(path: &str) -> Option<&'static str> {
         "tissue.tether_stiffness_n_per_m2" => "Tether stiffness outside the labelled segments, N/m per m of colon (retroperitoneal: nearly fixed).",
         "tissue.drag_n_s_per_m2" => "Viscous drag of the centreline against the abdomen, N s/m per m of colon.",
         "tissue.chain_tension_n" => "Axial tension coupling neighbouring nodes, N.",
+        "tissue.insufflation_pressure_pa" => "Gas pressure in the lumen, Pa; the colon wrinkles at the moment p pi r^3 / 2 (default 9 mmHg, Kozarek 1980).",
+        "tissue.bending_stiffness_n_m2" => "Flexural rigidity of the colon as a tube, N m^2 (0: a string; default from E = 307 kPa, wall 1.5 mm, radius 25 mm).",
         "tissue.segments" => "Labelled arc length ranges: label, s_start_m, s_end_m, tether_stiffness_n_per_m2, optional wall_stiffness_n_per_m.",
         "camera" => "The tip camera (equidistant fisheye); its fps is the control rate.",
         "camera.width" => "Image width, pixels.",

@@ -423,6 +423,15 @@ pub struct TissueConfig {
     /// Axial tension of the colon that couples neighbouring nodes (a string under tension T:
     /// link stiffness T / spacing), in N.
     pub chain_tension_n: f64,
+    /// Flexural rigidity of the colon as a tube, in N m^2 (0: a string, tension only). Default
+    /// [`COLON_BENDING_STIFFNESS_N_M2`]. It spreads a patch's load along the centreline, so a
+    /// scope pushed into a bend rounds the colon instead of tenting it into a corner.
+    pub bending_stiffness_n_m2: f64,
+    /// Gas pressure in the lumen, in Pa, which sets the bending moment at which the colon
+    /// wrinkles: an inflated thin tube carries M_w = p pi r^3 / 2 before its compressed side
+    /// goes slack (Comer and Levy, AIAA J. 1:1652, 1963); past it the twin's colon bends at
+    /// that moment. Default [`INSUFFLATION_PRESSURE_PA`].
+    pub insufflation_pressure_pa: f64,
     /// Tissue parameters by labelled arc length ranges (rectum, sigmoid, descending,
     /// transverse, ascending, caecum); the first range that contains an arc length applies.
     pub segments: Vec<TissueSegment>,
@@ -439,10 +448,27 @@ impl Default for TissueConfig {
             tether_stiffness_n_per_m2: RETROPERITONEAL_TETHER_N_PER_M2,
             drag_n_s_per_m2: 100.0,
             chain_tension_n: 0.5,
+            bending_stiffness_n_m2: COLON_BENDING_STIFFNESS_N_M2,
+            insufflation_pressure_pa: INSUFFLATION_PRESSURE_PA,
             segments: Vec::new(),
         }
     }
 }
+
+/// Flexural rigidity of the colon, N m^2: a thin-walled tube, EI = E pi r^3 t, with the
+/// low-strain longitudinal modulus of porcine intestine E = 307 kPa (Terry et al., Int. J.
+/// Exp. Comput. Biomech. 2:4, 2014, biaxial tests, low-modulus region), wall thickness
+/// t = 1.5 mm (a distended colon's wall is under 3 mm, typically 1-2 mm; Macari and Balthazar,
+/// AJR 176:1105, 2001) and lumen radius r = 25 mm: 0.023 N m^2, about two thirds of a
+/// colonoscope's insertion tube. An upper estimate for small bends: a soft thin tube ovalises
+/// and folds (Brazier) once bent to a radius of the order of r^2 / t, which the linear model
+/// does not represent.
+pub const COLON_BENDING_STIFFNESS_N_M2: f64 = 0.023;
+
+/// Intraluminal pressure during colonoscopy with the tip free in the lumen, Pa: 9 mmHg, the
+/// low end of the 9-57 mmHg measured in 34 patients (Kozarek et al., Gastroenterology 78:7,
+/// 1980). The low end: a colon kept softer than insufflation may make it, not stiffer.
+pub const INSUFFLATION_PRESSURE_PA: f64 = 9.0 * 133.322;
 
 /// Tether stiffness of the retroperitoneal colon (rectum, descending, ascending), N/m per metre
 /// of colon: 1 N spread over 0.1 m moves it 1 mm. An order-of-magnitude estimate, not a

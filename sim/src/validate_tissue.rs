@@ -8,6 +8,11 @@
 //!   neighbour links k_c = T / h) settles at the analytic displacement of the infinite spring
 //!   chain, u_j = u_0 lambda^|j| with k_c lambda^2 - (k + 2 k_c) lambda + k_c = 0 and
 //!   u_0 = F / (k + 2 k_c (1 - lambda)) (within 5 %, at the load and 5 nodes away).
+//! * A tethered beam (the default flexural rigidity EI and tension T, below wrinkling): a lateral load P on one
+//!   node of a long uniform colon settles at the displacement of an infinite tensioned beam on
+//!   an elastic foundation, EI w_xxxx - T w_xx + k w = P delta(x), whose solution by Fourier
+//!   transform is w(x) = (P / pi) int_0^inf cos(xi x) / (EI xi^4 + T xi^2 + k) dxi (within
+//!   5 %, at the load and 0.1 m away): this checks the discretisation as well as the solver.
 //! * Energy: over a load-unload cycle of a probe on the mobile colon (wall and tethers in
 //!   series) the probe does non-negative work (the wall returns no more than it got), and the
 //!   colon ends at rest with its energy back near zero.
@@ -38,6 +43,69 @@ fn compliant(tether_n_per_m2: f64) -> TissueConfig {
         tether_stiffness_n_per_m2: tether_n_per_m2,
         ..Default::default()
     }
+}
+
+/// Settles a 1 N lateral load on the middle node of a straight uniform colon of `length_m`:
+/// the node displacements along the load, the node spacing and the loaded node.
+fn settle_point_load(cfg: &TissueConfig, length_m: f64) -> Option<(Vec<f64>, f64, usize)> {
+    let p = straight_phantom(length_m)?;
+    let dt = 0.002;
+    let mut colon = Colon::new(&p.centreline, cfg, dt).ok()?;
+    let h = length_m / (colon.nodes() - 1) as f64;
+    let mid = (colon.nodes() - 1) / 2;
+    for _ in 0..5000 {
+        colon.apply_load(h * mid as f64, [1.0, 0.0, 0.0]);
+        colon.step();
+    }
+    Some((colon.displacements().iter().map(|u| u[0]).collect(), h, mid))
+}
+
+/// Displacement at distance `x` of an infinite tensioned beam on an elastic foundation under a
+/// unit point load: (1 / pi) int_0^inf cos(xi x) / (EI xi^4 + T xi^2 + k) dxi, by Simpson's rule
+/// on a grid fine against both the integrand's decay and the cosine.
+fn beam_on_foundation(ei: f64, t: f64, k: f64, x: f64) -> f64 {
+    let f = |xi: f64| (xi * x).cos() / (ei * xi.powi(4) + t * xi * xi + k);
+    // Past the characteristic wavenumber the integrand falls as xi^-4 (xi^-2 for a string):
+    // integrate far beyond it.
+    let xi_c = if ei > 0.0 {
+        (k / ei).powf(0.25)
+    } else {
+        (k / t.max(1e-12)).sqrt()
+    };
+    let xi_max = 400.0 * xi_c.max(1.0);
+    let n = 400_000usize;
+    let d = xi_max / n as f64;
+    let mut sum = f(0.0) + f(xi_max);
+    for i in 1..n {
+        sum += f(d * i as f64) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    sum * d / 3.0 / std::f64::consts::PI
+}
+
+/// The default colon (bending and tension) on a mobile tether under a 1 N lateral load, kept
+/// below wrinkling (a high gas pressure: the linear beam's solution): (measured, analytic)
+/// displacement at the load and 0.1 m away.
+fn tethered_beam() -> Option<([f64; 2], [f64; 2])> {
+    let cfg = TissueConfig {
+        insufflation_pressure_pa: 1e9,
+        ..compliant(crate::config::MESENTERIC_TETHER_N_PER_M2)
+    };
+    let length = 2.4;
+    let (u, h, mid) = settle_point_load(&cfg, length)?;
+    let off = (0.1 / h).round() as usize;
+    let x = off as f64 * h;
+    let (ei, t, k) = (
+        cfg.bending_stiffness_n_m2,
+        cfg.chain_tension_n,
+        cfg.tether_stiffness_n_per_m2,
+    );
+    Some((
+        [u[mid], u[mid + off]],
+        [
+            beam_on_foundation(ei, t, k, 0.0),
+            beam_on_foundation(ei, t, k, x),
+        ],
+    ))
 }
 
 /// Probe pressed radially into the wall at s = 0.3 m of a held colon: (force at 2 mm, yield).
@@ -77,24 +145,19 @@ fn indentation(cfg: &TissueConfig) -> Option<(f64, f64, f64)> {
 /// A lateral load on the middle node of a 1.2 m uniform chain, settled: (u_0, u_5) measured and
 /// the analytic values.
 fn tethered_chain() -> Option<([f64; 2], [f64; 2])> {
-    let p = straight_phantom(1.2)?;
-    let cfg = compliant(100.0);
-    let dt = 0.002;
-    let mut colon = Colon::new(&p.centreline, &cfg, dt).ok()?;
-    let h = 1.2 / (colon.nodes() - 1) as f64;
-    let mid = (colon.nodes() - 1) / 2;
+    // A string: tension only (the spring-chain solution has no bending).
+    let cfg = TissueConfig {
+        bending_stiffness_n_m2: 0.0,
+        ..compliant(100.0)
+    };
     let load = 1.0;
-    for _ in 0..5000 {
-        colon.apply_load(h * mid as f64, [load, 0.0, 0.0]);
-        colon.step();
-    }
-    let u = colon.displacements();
+    let (u, h, mid) = settle_point_load(&cfg, 1.2)?;
     let k = cfg.tether_stiffness_n_per_m2 * h;
     let kc = cfg.chain_tension_n / h;
     let b = k + 2.0 * kc;
     let lambda = (b - (b * b - 4.0 * kc * kc).sqrt()) / (2.0 * kc);
     let u0 = load / (k + 2.0 * kc * (1.0 - lambda));
-    Some(([u[mid][0], u[mid + 5][0]], [u0, u0 * lambda.powi(5)]))
+    Some(([u[mid], u[mid + 5]], [u0, u0 * lambda.powi(5)]))
 }
 
 /// Load-unload cycle of a probe on the mobile colon: (work done by the probe, largest energy
@@ -182,6 +245,27 @@ pub fn run() -> Vec<Check> {
         }
         None => out.push(Check::at_least(
             "tethered chain: model built (1 = yes)",
+            0.0,
+            1.0,
+        )),
+    }
+    match tethered_beam() {
+        Some((m, e)) => {
+            out.push(Check::rel(
+                "tethered beam (EI, T), 1 N lateral: displacement at the load [m]",
+                m[0],
+                e[0],
+                0.05,
+            ));
+            out.push(Check::rel(
+                "tethered beam (EI, T), 1 N lateral: displacement 0.1 m away [m]",
+                m[1],
+                e[1],
+                0.05,
+            ));
+        }
+        None => out.push(Check::at_least(
+            "tethered beam: model built (1 = yes)",
             0.0,
             1.0,
         )),

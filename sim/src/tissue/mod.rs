@@ -112,6 +112,11 @@ pub fn check_config(cfg: &TissueConfig) -> Result<(), TissueError> {
     )?;
     pos("tissue.drag_n_s_per_m2", cfg.drag_n_s_per_m2)?;
     nonneg("tissue.chain_tension_n", cfg.chain_tension_n)?;
+    nonneg("tissue.bending_stiffness_n_m2", cfg.bending_stiffness_n_m2)?;
+    pos(
+        "tissue.insufflation_pressure_pa",
+        cfg.insufflation_pressure_pa,
+    )?;
     for (i, s) in cfg.segments.iter().enumerate() {
         let f = |name: &str| format!("tissue.segments[{i}].{name}");
         if !(s.s_start_m.is_finite()
@@ -206,6 +211,14 @@ pub struct Colon {
     c_node: Vec<f64>,
     /// Chain link stiffness between neighbouring nodes, N/m.
     k_chain: f64,
+    /// Bending stiffness of the discrete beam, EI / h^3, N/m (on the second difference of the
+    /// node displacements).
+    k_bend: f64,
+    /// Flexural rigidity EI, N m^2, and the wrinkling moment of each node, N m.
+    ei: f64,
+    m_wrinkle: Vec<f64>,
+    /// Node spacing, m.
+    h: f64,
     /// Wall stiffness per node, N/m.
     k_wall: Vec<f64>,
     /// Wall damping, N s/m.
@@ -227,26 +240,60 @@ pub struct Colon {
     dt_s: f64,
 }
 
-/// Solves a symmetric tridiagonal system (Thomas algorithm): `diag`, `off` (between i and
-/// i + 1), right-hand side `rhs` overwritten with the solution.
-fn solve_tridiagonal(diag: &[f64], off: &[f64], rhs: &mut [[f64; 3]]) {
-    let n = diag.len();
+/// Solves a symmetric positive definite pentadiagonal system by banded Cholesky: `a0` the
+/// diagonal, `a1[i]` = A(i + 1, i), `a2[i]` = A(i + 2, i); the right-hand side `rhs` is
+/// overwritten with the solution. The factor's bandwidth equals the matrix's, so the cost is
+/// linear in the number of nodes.
+fn solve_pentadiagonal(a0: &[f64], a1: &[f64], a2: &[f64], rhs: &mut [[f64; 3]]) {
+    let n = a0.len();
     if n == 0 {
         return;
     }
-    let mut c = vec![0.0; n];
-    let mut d = diag[0];
-    c[0] = if n > 1 { off[0] / d } else { 0.0 };
-    rhs[0] = scale(rhs[0], 1.0 / d);
-    for i in 1..n {
-        d = diag[i] - off[i - 1] * c[i - 1];
-        if i + 1 < n {
-            c[i] = off[i] / d;
+    let at = |v: &[f64], i: usize| v.get(i).copied().unwrap_or(0.0);
+    // L's diagonal, first and second sub-diagonals (l1[i] = L(i + 1, i), l2[i] = L(i + 2, i)).
+    let mut l0 = vec![0.0; n];
+    let mut l1 = vec![0.0; n];
+    let mut l2 = vec![0.0; n];
+    for i in 0..n {
+        if i >= 2 {
+            l2[i - 2] = at(a2, i - 2) / l0[i - 2];
         }
-        rhs[i] = scale(sub(rhs[i], scale(rhs[i - 1], off[i - 1])), 1.0 / d);
+        if i >= 1 {
+            let mut v = at(a1, i - 1);
+            if i >= 2 {
+                v -= l2[i - 2] * l1[i - 2];
+            }
+            l1[i - 1] = v / l0[i - 1];
+        }
+        let mut d = a0[i];
+        if i >= 1 {
+            d -= l1[i - 1] * l1[i - 1];
+        }
+        if i >= 2 {
+            d -= l2[i - 2] * l2[i - 2];
+        }
+        l0[i] = d.max(1e-300).sqrt();
     }
-    for i in (0..n - 1).rev() {
-        rhs[i] = sub(rhs[i], scale(rhs[i + 1], c[i]));
+    // L y = b, then L^T x = y.
+    for i in 0..n {
+        let mut v = rhs[i];
+        if i >= 1 {
+            v = sub(v, scale(rhs[i - 1], l1[i - 1]));
+        }
+        if i >= 2 {
+            v = sub(v, scale(rhs[i - 2], l2[i - 2]));
+        }
+        rhs[i] = scale(v, 1.0 / l0[i]);
+    }
+    for i in (0..n).rev() {
+        let mut v = rhs[i];
+        if i + 1 < n {
+            v = sub(v, scale(rhs[i + 1], l1[i]));
+        }
+        if i + 2 < n {
+            v = sub(v, scale(rhs[i + 2], l2[i]));
+        }
+        rhs[i] = scale(v, 1.0 / l0[i]);
     }
 }
 
@@ -327,6 +374,16 @@ impl Colon {
             k_tether,
             c_node,
             k_chain: cfg.chain_tension_n / h,
+            k_bend: cfg.bending_stiffness_n_m2 / (h * h * h),
+            ei: cfg.bending_stiffness_n_m2,
+            m_wrinkle: node_s
+                .iter()
+                .map(|&s| {
+                    let r = centreline.radius_at(s);
+                    0.5 * cfg.insufflation_pressure_pa * std::f64::consts::PI * r * r * r
+                })
+                .collect(),
+            h,
             k_wall,
             c_wall: cfg.wall_damping_n_s_per_m,
             bins,
@@ -564,28 +621,48 @@ impl Colon {
     pub fn step(&mut self) {
         let n = self.node_s.len();
         let dt = self.dt_s;
-        let mut diag = vec![0.0; n];
-        let mut off = vec![0.0; n.saturating_sub(1)];
+        // Implicit Euler on (tethers + drag + contact stiffness + tension + bending): the
+        // stiffness matrix is pentadiagonal (bending couples second neighbours).
+        let mut a0 = vec![0.0; n];
+        let mut a1 = vec![0.0; n.saturating_sub(1)];
+        let mut a2 = vec![0.0; n.saturating_sub(2)];
         let mut rhs = vec![[0.0; 3]; n];
         for i in 0..n {
-            let neighbours = (i > 0) as u32 as f64 + (i + 1 < n) as u32 as f64;
-            diag[i] =
-                self.c_node[i] / dt + self.k_tether[i] + self.load_k[i] + self.k_chain * neighbours;
+            a0[i] = self.c_node[i] / dt + self.k_tether[i] + self.load_k[i];
             rhs[i] = add(
                 scale(self.u[i], self.c_node[i] / dt + self.load_k[i]),
                 self.load[i],
             );
-            if i + 1 < n {
-                off[i] = -self.k_chain;
-            }
         }
-        // The anus is held at the entry (by the sphincter and the robot's entry port).
-        diag[0] = 1.0;
+        for i in 0..n.saturating_sub(1) {
+            // Tension: k_c |u_{i+1} - u_i|^2 / 2.
+            a0[i] += self.k_chain;
+            a0[i + 1] += self.k_chain;
+            a1[i] -= self.k_chain;
+        }
+        for j in 1..n.saturating_sub(1) {
+            // Bending: k_b |u_{j-1} - 2 u_j + u_{j+1}|^2 / 2 (free ends: no moment), with the
+            // secant stiffness of the wrinkled tube where the moment reached M_w (lagged by a
+            // step: the moment then stays at M_w as the curvature grows).
+            let kb = self.k_bend * self.wrinkle_factor(j);
+            a0[j - 1] += kb;
+            a0[j] += 4.0 * kb;
+            a0[j + 1] += kb;
+            a1[j - 1] -= 2.0 * kb;
+            a1[j] -= 2.0 * kb;
+            a2[j - 1] += kb;
+        }
+        // The anus is held at the entry (by the sphincter and the robot's entry port): pinned,
+        // u_0 = 0, so its couplings drop out of the other rows.
+        a0[0] = 1.0;
         rhs[0] = [0.0; 3];
         if n > 1 {
-            off[0] = 0.0;
+            a1[0] = 0.0;
         }
-        solve_tridiagonal(&diag, &off, &mut rhs);
+        if n > 2 {
+            a2[0] = 0.0;
+        }
+        solve_pentadiagonal(&a0, &a1, &a2, &mut rhs);
         self.u_prev = std::mem::replace(&mut self.u, rhs);
         self.u[0] = [0.0; 3];
         // The wall's local yield: follows the indentation under load, relaxes with c / k.
@@ -617,6 +694,44 @@ impl Colon {
         }
     }
 
+    /// Change of curvature at interior node `j` (from the second difference of the
+    /// displacements), 1/m.
+    fn curvature_change(&self, j: usize) -> f64 {
+        let c = add(sub(self.u[j - 1], scale(self.u[j], 2.0)), self.u[j + 1]);
+        norm(c) / (self.h * self.h)
+    }
+
+    /// Secant factor of the bending stiffness at node `j`: 1 below the wrinkling moment,
+    /// M_w / (EI kappa) past it.
+    fn wrinkle_factor(&self, j: usize) -> f64 {
+        let m = self.ei * self.curvature_change(j);
+        if m > self.m_wrinkle[j] && m > 0.0 {
+            self.m_wrinkle[j] / m
+        } else {
+            1.0
+        }
+    }
+
+    /// Bending energy of interior node `j` for the wrinkling law M = min(EI kappa, M_w), J.
+    fn bending_energy_j(&self, j: usize) -> f64 {
+        let k = self.curvature_change(j);
+        let mw = self.m_wrinkle[j];
+        if self.ei <= 0.0 {
+            0.0
+        } else if self.ei * k <= mw {
+            0.5 * self.ei * k * k * self.h
+        } else {
+            (mw * k - 0.5 * mw * mw / self.ei) * self.h
+        }
+    }
+
+    /// Largest bending moment of the colon now, N m (at most the wrinkling moment).
+    pub fn max_bending_moment_n_m(&self) -> f64 {
+        (1..self.u.len().saturating_sub(1))
+            .map(|j| (self.ei * self.curvature_change(j)).min(self.m_wrinkle[j]))
+            .fold(0.0, f64::max)
+    }
+
     /// Node positions of the deformed centreline, entry first (world frame, metres).
     pub fn node_positions(&self) -> Vec<[f64; 3]> {
         self.node_s
@@ -636,7 +751,7 @@ impl Colon {
         self.yield_m.get(j * self.bins + b).copied().unwrap_or(0.0)
     }
 
-    /// Elastic energy of the tethers and the chain, J.
+    /// Elastic energy of the tethers and the chain (tension and bending), J.
     pub fn chain_energy_j(&self) -> f64 {
         let mut e = 0.0;
         for (i, u) in self.u.iter().enumerate() {
@@ -644,6 +759,9 @@ impl Colon {
             if i + 1 < self.u.len() {
                 let d = sub(self.u[i + 1], *u);
                 e += 0.5 * self.k_chain * dot(d, d);
+            }
+            if i + 2 < self.u.len() {
+                e += self.bending_energy_j(i + 1);
             }
         }
         e
@@ -733,6 +851,119 @@ mod tests {
             model: WallModel::Compliant,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn pentadiagonal_solver_matches_a_dense_solve() {
+        // A random SPD pentadiagonal matrix (diagonally dominant), solved against the dense
+        // matrix's product.
+        let n = 9;
+        let mut r = 0.37_f64;
+        let mut rnd = || {
+            r = (r * 997.0 + 0.123).fract();
+            r - 0.5
+        };
+        let a1: Vec<f64> = (0..n - 1).map(|_| rnd()).collect();
+        let a2: Vec<f64> = (0..n - 2).map(|_| rnd()).collect();
+        let a0: Vec<f64> = (0..n).map(|_| 3.0 + rnd()).collect();
+        let b: Vec<[f64; 3]> = (0..n).map(|_| [rnd(), rnd(), rnd()]).collect();
+        let mut dense = vec![vec![0.0; n]; n];
+        for i in 0..n {
+            dense[i][i] = a0[i];
+            if i + 1 < n {
+                dense[i + 1][i] = a1[i];
+                dense[i][i + 1] = a1[i];
+            }
+            if i + 2 < n {
+                dense[i + 2][i] = a2[i];
+                dense[i][i + 2] = a2[i];
+            }
+        }
+        let mut x = b.clone();
+        solve_pentadiagonal(&a0, &a1, &a2, &mut x);
+        for i in 0..n {
+            for c in 0..3 {
+                let ax: f64 = (0..n).map(|j| dense[i][j] * x[j][c]).sum();
+                assert!((ax - b[i][c]).abs() < 1e-12, "row {i}: {ax} vs {}", b[i][c]);
+            }
+        }
+    }
+
+    #[test]
+    fn bending_stiffness_spreads_a_point_load() {
+        // The same lateral load on a mobile chain: with the colon's flexural rigidity the
+        // displacement spreads further along it and the peak is lower than on a string.
+        let p = straight_phantom(1.2).unwrap();
+        let run = |ei: f64| {
+            let cfg = TissueConfig {
+                tether_stiffness_n_per_m2: 100.0,
+                bending_stiffness_n_m2: ei,
+                ..compliant()
+            };
+            let mut colon = Colon::new(&p.centreline, &cfg, 0.002).unwrap();
+            let mid = (colon.nodes() - 1) / 2;
+            let h = 1.2 / (colon.nodes() - 1) as f64;
+            for _ in 0..4000 {
+                colon.apply_load(h * mid as f64, [1.0, 0.0, 0.0]);
+                colon.step();
+            }
+            let u = colon.displacements();
+            (u[mid][0], u[mid + 5][0] / u[mid][0])
+        };
+        let (peak_string, spread_string) = run(0.0);
+        let peak_beam_only = {
+            // Without wrinkling (a high pressure) the beam is stiffer still.
+            let cfg = TissueConfig {
+                tether_stiffness_n_per_m2: 100.0,
+                insufflation_pressure_pa: 1e9,
+                ..compliant()
+            };
+            let mut colon = Colon::new(&p.centreline, &cfg, 0.002).unwrap();
+            let mid = (colon.nodes() - 1) / 2;
+            let h = 1.2 / (colon.nodes() - 1) as f64;
+            for _ in 0..4000 {
+                colon.apply_load(h * mid as f64, [1.0, 0.0, 0.0]);
+                colon.step();
+            }
+            colon.displacements()[mid][0]
+        };
+        let (peak_beam, spread_beam) = run(crate::config::COLON_BENDING_STIFFNESS_N_M2);
+        assert!(peak_beam < peak_string, "{peak_beam} vs {peak_string}");
+        assert!(
+            spread_beam > spread_string,
+            "{spread_beam} vs {spread_string}"
+        );
+        assert!(
+            peak_beam_only < peak_beam,
+            "{peak_beam_only} vs {peak_beam}"
+        );
+    }
+
+    #[test]
+    fn a_wrinkled_colon_bends_at_the_wrinkling_moment() {
+        // A 3 N load on the default colon bends it past the wrinkling moment of 9 mmHg: the
+        // moment settles at M_w (within 2 %) instead of EI kappa.
+        let p = straight_phantom(1.2).unwrap();
+        let cfg = TissueConfig {
+            tether_stiffness_n_per_m2: 100.0,
+            ..compliant()
+        };
+        let mut colon = Colon::new(&p.centreline, &cfg, 0.002).unwrap();
+        let mid = (colon.nodes() - 1) / 2;
+        let h = 1.2 / (colon.nodes() - 1) as f64;
+        for _ in 0..5000 {
+            colon.apply_load(h * mid as f64, [3.0, 0.0, 0.0]);
+            colon.step();
+        }
+        let mw = 0.5 * cfg.insufflation_pressure_pa * std::f64::consts::PI * 0.025_f64.powi(3);
+        let m = colon.max_bending_moment_n_m();
+        let linear = cfg.bending_stiffness_n_m2 * colon.curvature_change(mid);
+        assert!(
+            linear > 1.2 * mw,
+            "not wrinkled: EI kappa {linear} vs M_w {mw}"
+        );
+        assert!((m - mw).abs() < 0.02 * mw, "moment {m} vs M_w {mw}");
+        assert!(colon.truth().stored_energy_j.is_finite());
     }
 
     #[test]
