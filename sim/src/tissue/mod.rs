@@ -812,8 +812,14 @@ impl Colon {
         out
     }
 
-    /// Writes the deformed positions of a wall mesh's vertices into `out`: each vertex moves with
-    /// the centreline at its arc length and outwards by the wall's local yield in its bin.
+    /// Writes the deformed positions of a wall mesh's vertices into `out`: each vertex's ring
+    /// moves with the centreline at its arc length and turns with it (the minimal rotation of
+    /// the rest tangent onto the deformed one, so the ring stays a cross-section of the
+    /// deformed tube, as the contact law's tube around the deformed centreline is), and the
+    /// vertex moves outwards by the wall's local yield in its bin. A ring only translated
+    /// would shear the tube where the colon turns: across the deformed axis it would be
+    /// narrower than the mechanical lumen by the cosine of the turn, and a tip pressed into a
+    /// tented flexure could end up outside the drawn wall (a black frame).
     pub fn deform_vertices(
         &self,
         rest: &[[f64; 3]],
@@ -821,6 +827,16 @@ impl Colon {
         out: &mut Vec<[f64; 3]>,
     ) {
         out.clear();
+        // Per fine segment: w = a x b and c = a . b of the rest (a) and deformed (b) tangents.
+        let (rp, dp) = (&self.rest.points, &self.deformed.points);
+        let rot: Vec<([f64; 3], f64)> = (0..rp.len().saturating_sub(1))
+            .map(|k| {
+                let a = normalize(sub(rp[k + 1], rp[k]));
+                let b = normalize(sub(dp[k + 1], dp[k]));
+                (cross(a, b), dot(a, b))
+            })
+            .collect();
+        let s_m = &self.rest.s_m;
         for (v, (s, bin, r)) in rest.iter().zip(params) {
             let (i, t) = self.node_at(*s);
             let j = if t < 0.5 {
@@ -829,13 +845,26 @@ impl Colon {
                 (i + 1).min(self.node_s.len() - 1)
             };
             let w = self.wall_yield_m(j, *bin);
-            let rn = norm(*r);
+            let k = s_m
+                .partition_point(|&x| x <= *s)
+                .saturating_sub(1)
+                .min(rot.len().saturating_sub(1));
+            // Rodrigues' formula for the rotation taking a onto b: v + w x v + w x (w x v) / (1 + c).
+            let r_def = match rot.get(k) {
+                Some(&(ax, c)) if c > -0.999 => {
+                    let wv = cross(ax, *r);
+                    add(add(*r, wv), scale(cross(ax, wv), 1.0 / (1.0 + c)))
+                }
+                _ => *r,
+            };
+            let rn = norm(r_def);
             let radial = if rn > 1e-9 {
-                scale(*r, w / rn)
+                scale(r_def, w / rn)
             } else {
                 [0.0; 3]
             };
-            out.push(add(add(*v, self.displacement_at(*s)), radial));
+            let foot_def = add(sub(*v, *r), self.displacement_at(*s));
+            out.push(add(add(foot_def, r_def), radial));
         }
     }
 }
@@ -1081,5 +1110,50 @@ mod tests {
             }
         }
         assert!(best.0 < 0.003 && (best.1 - 0.0015).abs() < 1e-4, "{best:?}");
+    }
+
+    #[test]
+    fn deformed_rings_stay_cross_sections_of_the_bent_tube() {
+        // A mobile colon bent by a 3 N lateral load: every drawn wall vertex lies at the lumen
+        // radius from the deformed centreline (the contact law's wall), within 2 %.
+        let p = straight_phantom(1.2).unwrap();
+        let mut colon = Colon::new(
+            &p.centreline,
+            &TissueConfig {
+                tether_stiffness_n_per_m2: 100.0,
+                ..compliant()
+            },
+            0.002,
+        )
+        .unwrap();
+        let params = colon.vertex_params(&p.mesh);
+        for _ in 0..3000 {
+            colon.apply_load(0.6, [3.0, 0.0, 0.0]);
+            colon.step();
+        }
+        let turn = {
+            let u = colon.displacements();
+            let h = 1.2 / (u.len() - 1) as f64;
+            (1..u.len())
+                .map(|i| ((u[i][0] - u[i - 1][0]) / h).abs().atan())
+                .fold(0.0, f64::max)
+        };
+        assert!(turn > 0.2, "the colon barely turned: {turn} rad");
+        let mut out = Vec::new();
+        colon.deform_vertices(&p.mesh.vertices, &params, &mut out);
+        let mut worst: f64 = 0.0;
+        for (o, (s, _, _)) in out.iter().zip(&params) {
+            // Away from the ends and from the load, where the wrinkled colon kinks (the
+            // inner side of a kink lies inside the other leg's tube: a crease, not a ring).
+            if *s < 0.05 || *s > 1.15 || (*s - 0.6).abs() < 0.06 {
+                continue;
+            }
+            let (_, d) = colon.centreline().project(*o);
+            worst = worst.max((d - 0.025).abs());
+        }
+        assert!(
+            worst < 0.0005,
+            "drawn wall off the lumen radius by {worst} m (turn {turn} rad)"
+        );
     }
 }
