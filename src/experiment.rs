@@ -47,14 +47,20 @@ use crate::twin_run::{self, RunOptions};
 
 /// A navigation controller of the benchmark: a name (in every output) and the navigator law
 /// it runs (the controller crate's [`ControlMethod`]; this is the one place that maps names to
-/// controllers).
+/// controllers). `<method>+reduce` (e.g. `planning+reduce`, `visual-mpc+reduce`) is the same law
+/// with the loop-reduction supervisor on ([`endotwin_controller::reduction`], beyond the paper;
+/// its parameters are the scenario's `controller.reduction`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Controller {
-    /// The name used on the command line and in outputs ([`ControlMethod::as_str`]).
+    /// The name used on the command line and in outputs ([`ControlMethod::as_str`], with
+    /// `+reduce` for the loop-reduction variants).
     pub name: &'static str,
     /// The navigator law.
     #[serde(skip)]
     pub method: ControlMethod,
+    /// Whether the loop-reduction supervisor runs (`controller.reduction.enabled`).
+    #[serde(skip)]
+    pub reduce: bool,
 }
 
 impl Controller {
@@ -83,21 +89,48 @@ impl Controller {
         Controller::PLANNING,
     ];
 
-    /// The controller that runs `method`.
+    /// The paper's combined MPC with the loop-reduction supervisor (beyond the paper).
+    pub const PLANNING_REDUCE: Controller = Controller::reducing(ControlMethod::Planning);
+    /// The visual MPC with the loop-reduction supervisor (beyond the paper).
+    pub const VISUAL_MPC_REDUCE: Controller = Controller::reducing(ControlMethod::VisualMpc);
+
+    /// The controller that runs `method` (loop reduction off: the paper's method as published).
     pub const fn of(method: ControlMethod) -> Controller {
         Controller {
             name: method.as_str(),
             method,
+            reduce: false,
         }
     }
 
-    /// Sets the scenario's navigator to this controller.
-    pub fn apply(&self, s: &mut Scenario) {
-        s.controller.method = self.method;
+    /// `method` with the loop-reduction supervisor on, named `<method>+reduce`.
+    pub const fn reducing(method: ControlMethod) -> Controller {
+        Controller {
+            name: match method {
+                ControlMethod::Blind => "blind+reduce",
+                ControlMethod::Centroid => "centroid+reduce",
+                ControlMethod::VelocityLaw => "velocity-law+reduce",
+                ControlMethod::VisualMpc => "visual-mpc+reduce",
+                ControlMethod::Planning => "planning+reduce",
+            },
+            method,
+            reduce: true,
+        }
     }
 
-    /// The paper's Table I row this controller reproduces (`planning` / `no-planning`).
+    /// Sets the scenario's navigator to this controller: its law, and the loop reduction on
+    /// or off (its other parameters stay the scenario's).
+    pub fn apply(&self, s: &mut Scenario) {
+        s.controller.method = self.method;
+        s.controller.reduction.enabled = self.reduce;
+    }
+
+    /// The paper's Table I row this controller reproduces (`planning` / `no-planning`; none
+    /// for the `+reduce` variants, which the paper does not have).
     pub fn paper_row(&self) -> Option<&'static str> {
+        if self.reduce {
+            return None;
+        }
         match self.method {
             ControlMethod::Planning => Some("planning"),
             ControlMethod::VisualMpc => Some("no-planning"),
@@ -106,12 +139,23 @@ impl Controller {
     }
 }
 
-/// Parses one controller name (`no-planning` is an alias of `visual-mpc`).
+/// Parses one controller name (`no-planning` is an alias of `visual-mpc`; a `+reduce` suffix
+/// turns the loop reduction on).
 pub fn parse_controller(name: &str) -> Result<Controller> {
-    name.trim()
-        .parse::<ControlMethod>()
-        .map(Controller::of)
-        .map_err(|e| anyhow::anyhow!("--controllers: {e}"))
+    let name = name.trim();
+    let (law, reduce) = match name.strip_suffix("+reduce") {
+        Some(law) => (law.trim(), true),
+        None => (name, false),
+    };
+    law.parse::<ControlMethod>()
+        .map(|m| {
+            if reduce {
+                Controller::reducing(m)
+            } else {
+                Controller::of(m)
+            }
+        })
+        .map_err(|e| anyhow::anyhow!("--controllers: {e} (each may end in `+reduce`)"))
 }
 
 /// Parses a comma-separated controller list (duplicates removed, order kept).
@@ -1231,7 +1275,7 @@ pub fn claim_section(cells: &[Cell]) -> String {
 }
 
 /// The CSV header of `results.csv` (no wall-clock column: those are in `timing.json`).
-pub const CSV_HEADER: &str = "case,task,controller,insertion,trial,seed,initial_insertion_m,initial_roll_rad,wall_friction,light_intensity,light_specular,tendon_slack_m,anatomy_length_m,anatomy_difficulty_turns,success,reason,caecal_intubation,time_to_goal_s,t_in_s,l_et_mm,insertion_efficiency,loop_count,max_loop_size_m,peak_force_n,time_above_5n_s,time_above_10n_s,contact_sustained_max_n,elastic_energy_mean_j,elastic_energy_max_j,bending_mean_j,torsion_mean_j,fbg_energy_mean_j,e_px_mean,e_norm_mean,e_mm_mean,e_mm_std,lumen_lost_s,retractions,supervisor_stops,supervised_commands,shape_flow_error_mean,deep_region_iou_mean,max_penetration_mm,progress_m,goal_m,insertion_m,encoder_insertion_m,mpc_fallbacks,steps";
+pub const CSV_HEADER: &str = "case,task,controller,insertion,trial,seed,initial_insertion_m,initial_roll_rad,wall_friction,light_intensity,light_specular,tendon_slack_m,anatomy_length_m,anatomy_difficulty_turns,success,reason,caecal_intubation,time_to_goal_s,t_in_s,l_et_mm,insertion_efficiency,loop_count,max_loop_size_m,peak_force_n,time_above_5n_s,time_above_10n_s,contact_sustained_max_n,elastic_energy_mean_j,elastic_energy_max_j,bending_mean_j,torsion_mean_j,fbg_energy_mean_j,e_px_mean,e_norm_mean,e_mm_mean,e_mm_std,lumen_lost_s,retractions,supervisor_stops,supervised_commands,shape_flow_error_mean,deep_region_iou_mean,max_penetration_mm,progress_m,goal_m,insertion_m,encoder_insertion_m,mpc_fallbacks,steps,reductions";
 
 fn csv_escape(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
@@ -1301,6 +1345,7 @@ pub fn csv_row(r: &TrialResult) -> String {
         m.encoder_insertion_m.to_string(),
         m.mpc_fallbacks.to_string(),
         m.steps.to_string(),
+        opt(m.reduction.as_ref().map(|r| r.count)),
     ];
     cols.join(",")
 }
@@ -1954,6 +1999,26 @@ mod tests {
             "{e}"
         );
         assert!(parse_controllers("").is_err());
+        let c = parse_controllers("planning+reduce, visual-mpc+reduce,planning").unwrap();
+        assert_eq!(
+            c,
+            vec![
+                Controller::PLANNING_REDUCE,
+                Controller::VISUAL_MPC_REDUCE,
+                Controller::PLANNING
+            ]
+        );
+        assert_eq!(c[0].name, "planning+reduce");
+        assert!(c[0].reduce && !c[2].reduce);
+        assert_eq!(c[0].paper_row(), None);
+        assert_eq!(c[2].paper_row(), Some("planning"));
+        let mut s = Scenario::default();
+        c[1].apply(&mut s);
+        assert!(s.controller.reduction.enabled);
+        assert_eq!(s.controller.method, ControlMethod::VisualMpc);
+        c[2].apply(&mut s);
+        assert!(!s.controller.reduction.enabled);
+        assert!(parse_controllers("pid+reduce").is_err());
     }
 
     #[test]

@@ -112,7 +112,10 @@ enum Command {
         #[arg(long)]
         jobs: Option<usize>,
         /// Controllers to compare, comma-separated: blind, centroid, velocity-law, visual-mpc
-        /// (alias no-planning), planning.
+        /// (alias no-planning), planning. A `+reduce` suffix (`planning+reduce`,
+        /// `visual-mpc+reduce`) adds the loop-reduction supervisor (beyond the paper: withdraw
+        /// when the FBG shape shows the shaft looping; parameters: the scenario's
+        /// `controller.reduction`).
         #[arg(long, default_value = "planning,visual-mpc,velocity-law")]
         controllers: String,
         /// E_s (J) of the combined MPC for every trial (the energy-weight sweep: 0.001, 0.003,

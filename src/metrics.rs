@@ -161,6 +161,77 @@ pub struct Metrics {
     pub tissue: Option<TissueMetrics>,
     /// Loops of the true shaft shape and the insertion efficiency.
     pub loops: LoopMetrics,
+    /// The loop-reduction supervisor's withdrawals (only with `controller.reduction.enabled`).
+    pub reduction: Option<ReductionMetrics>,
+}
+
+/// The loop-reduction supervisor over a run ([`endotwin_controller::reduction`]).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ReductionMetrics {
+    /// Withdrawals started.
+    pub count: u32,
+    /// Shaft withdrawn by completed withdrawals (encoder), m.
+    pub withdrawn_m: f64,
+    /// Each withdrawal, in order.
+    pub events: Vec<ReductionEvent>,
+}
+
+/// One withdrawal of the loop reduction, with the truth around it.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ReductionEvent {
+    /// When it started, s.
+    pub start_s: f64,
+    /// Encoder insertion q3 when it started, m.
+    pub start_q3_m: f64,
+    /// The tip's progress along the colon when it started (truth), m.
+    pub start_progress_m: f64,
+    /// When the supervisor handed q3 back, s (`None`: the run ended during the withdrawal).
+    pub end_s: Option<f64>,
+    /// Encoder insertion at hand-back, m.
+    pub end_q3_m: Option<f64>,
+    /// The tip's progress at hand-back (truth), m: above `start_progress_m` when the tip
+    /// advanced while the shaft came back (the paradoxical advance of loop reduction).
+    pub end_progress_m: Option<f64>,
+    /// The colon's largest centreline displacement from rest at the start (truth), mm.
+    pub start_colon_displacement_mm: Option<f64>,
+    /// The same at hand-back, mm.
+    pub end_colon_displacement_mm: Option<f64>,
+}
+
+impl ReductionMetrics {
+    /// Adds one step's supervisor telemetry at time `t_s`, with the truth's progress and colon
+    /// displacement (m).
+    pub fn push(
+        &mut self,
+        r: &endotwin_controller::ReductionTelemetry,
+        t_s: f64,
+        q3_m: f64,
+        progress_m: f64,
+        colon_displacement_m: Option<f64>,
+    ) {
+        let withdrawing = matches!(
+            r.phase,
+            endotwin_controller::ReductionPhase::Withdrawing { .. }
+        );
+        if r.triggered {
+            self.events.push(ReductionEvent {
+                start_s: t_s,
+                start_q3_m: q3_m,
+                start_progress_m: progress_m,
+                start_colon_displacement_mm: colon_displacement_m.map(|d| d * 1e3),
+                ..Default::default()
+            });
+        } else if !withdrawing {
+            if let Some(e) = self.events.last_mut().filter(|e| e.end_s.is_none()) {
+                e.end_s = Some(t_s);
+                e.end_q3_m = Some(q3_m);
+                e.end_progress_m = Some(progress_m);
+                e.end_colon_displacement_mm = colon_displacement_m.map(|d| d * 1e3);
+            }
+        }
+        self.count = r.count;
+        self.withdrawn_m = r.withdrawn_m;
+    }
 }
 
 /// The colon's deformation over a run (`tissue.model = "compliant"`).

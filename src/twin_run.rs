@@ -175,7 +175,7 @@ pub fn build_with(
 }
 
 /// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
-pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m,tissue_force_total_n,wall_displacement_max_m,loops,turning_rad";
+pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m,tissue_force_total_n,wall_displacement_max_m,loops,turning_rad,reduction,reductions";
 
 /// The controller's telemetry columns of a trace row, shared by the twin's and the robot's
 /// traces: `roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,
@@ -215,7 +215,7 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
         .map(|c| c.normal_force_n)
         .fold(0.0, f64::max);
     format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         r.frame.stamp.t_ns,
         r.frame.stamp.seq,
         m.position[0],
@@ -253,6 +253,8 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
         opt(truth.tissue.as_ref().map(|t| t.max_wall_displacement_m)),
         endotwin_controller::loops::find_loops(&truth.joint_points_m, &endotwin_controller::loops::LoopParams::default()).len(),
         endotwin_controller::loops::turning_angle_rad(&truth.joint_points_m),
+        t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
+        opt(t.reduction.map(|r| r.count as f64)),
     )
 }
 
@@ -322,6 +324,11 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         goal_m,
         e_mm_per_unit: 1.2,
         loops: crate::metrics::LoopMetrics::for_scope(s.endoscope.active_length_m),
+        reduction: s
+            .controller
+            .reduction
+            .enabled
+            .then(crate::metrics::ReductionMetrics::default),
         ..Default::default()
     };
     let mut trace = String::with_capacity(1 << 20);
@@ -406,6 +413,18 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
             metrics
                 .loops
                 .push_fbg(&est.points_m, &est.s_m, r.frame.motors.position[2]);
+        }
+        if let (Some(rm), Some(rt)) = (metrics.reduction.as_mut(), t.reduction.as_ref()) {
+            rm.push(
+                rt,
+                r.frame.stamp.seconds(),
+                r.frame.motors.position[2],
+                truth.progress_m,
+                truth
+                    .tissue
+                    .as_ref()
+                    .map(|tt| tt.max_centreline_displacement_m),
+            );
         }
         max_pen = max_pen.max(truth.max_penetration_m);
         metrics.progress_m = truth.progress_m;

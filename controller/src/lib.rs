@@ -24,6 +24,8 @@
 //! * [`params`]: the controller's parameters with the paper's defaults.
 //! * [`shape`]: the shape estimate (from the FBG fibre) and elastic energy.
 //! * [`fbg`]: FBG proprioception: wavelengths to curvature, torsion, 3-D shape and energy.
+//! * [`reduction`]: loop reduction (beyond the paper, opt-in): withdraw the shaft when the
+//!   FBG follow-the-leader detector sees it loop, with the image servo keeping the lumen.
 //! * [`supervisor`]: the safety supervisor between the devices and the navigator: input
 //!   screening (non-finite values, dropped, frozen, black or saturated frames, FBG bursts,
 //!   encoder glitches) and the defined response to each fault and limit.
@@ -39,6 +41,7 @@ pub mod mpc;
 pub mod navigator;
 pub mod params;
 pub mod rbf;
+pub mod reduction;
 pub mod roi;
 pub mod shading_depth;
 pub mod shape;
@@ -55,6 +58,7 @@ pub use navigator::{
 pub use params::{
     ControlMethod, ExploreStop, InsertionMode, InsertionPolicy, Method, NavigatorParams,
 };
+pub use reduction::{LoopReduction, ReductionParams, ReductionPhase, ReductionTelemetry};
 pub use roi::{Roi, RoiParams, RoiTracker};
 pub use supervisor::{
     Detection, Mode, SafetyLimits, Supervisor, SupervisorParams, SupervisorReport,

@@ -22,6 +22,8 @@
 
 use std::collections::VecDeque;
 
+use serde::{Deserialize, Serialize};
+
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
@@ -301,7 +303,7 @@ fn inserted_part(points: &[[f64; 3]], s_m: &[f64], s_entry_m: f64, step_m: f64) 
 /// The shapes must be given in a frame that does not turn with the insertion: the FBG
 /// reconstruction's base frame does not, as long as the shaft outside the body is held straight
 /// on the insertion axis (the wheels and the guide) and does not roll.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FollowTheLeader {
     window_m: f64,
     step_m: f64,
@@ -370,6 +372,11 @@ impl FollowTheLeader {
                 .map(|(a, b)| norm(sub(*a, *b)))
                 .fold(0.0, f64::max),
         )
+    }
+
+    /// Forgets every shape seen (the next value comes after a whole new window of insertion).
+    pub fn clear(&mut self) {
+        self.hist.clear();
     }
 
     /// The efficiency the residual implies: 1 - residual / insertion over the window, clamped to

@@ -22,6 +22,12 @@
 //! 6. motor limits ([`MotorLimits::clamp`], and qdot_3 >= 0) → [`MotorCommand`]. A lost lumen,
 //!    a motor fault or a non-finite reading stops the motors. The command is always finite.
 //!
+//! With `reduction.enabled` (beyond the paper; off by default) the loop-reduction supervisor
+//! ([`crate::reduction`]) watches the FBG shape and the encoder before step 4: while it
+//! withdraws, the law runs with q3dot_max = 0 (it steers q1, q2 only, keeping the lumen
+//! centred) and q3dot = -`reduction.withdraw_speed_m_s` replaces its insertion (the one case
+//! where qdot_3 < 0 leaves the navigator). A lost lumen or a fault still stops every axis.
+//!
 //! ## Units
 //!
 //! y, y_d and e are reported in camera pixels (`Telemetry::e_px`); internally the servo works
@@ -51,6 +57,7 @@ use crate::laws;
 use crate::mpc::{self, MpcProblem, ShapeTerm};
 use crate::params::{ControlMethod, ExploreStop, InsertionMode, NavigatorParams};
 use crate::rbf::RbfBasis;
+use crate::reduction::{LoopReduction, ReductionCommand, ReductionTelemetry};
 use crate::roi::{self, Roi, RoiTracker, TrackEvent};
 use crate::shape::{ElasticModel, ShapeEstimate};
 use crate::shape_predict::{ShapePredictor, ShapeProfile};
@@ -155,6 +162,9 @@ pub struct NavigatorState {
     /// The exploration's progress (see [`crate::params::ExploreStop`]).
     #[serde(default)]
     pub explore: ExploreState,
+    /// The loop-reduction supervisor (idle unless `reduction.enabled`).
+    #[serde(default)]
+    pub reduction: LoopReduction,
 }
 
 /// Where the exploration of the adaptive laws stands (plain data, part of the state).
@@ -350,6 +360,8 @@ pub struct Telemetry {
     pub depth_error: Option<String>,
     /// Whether the command had to be clamped to the motor limits.
     pub clamped: bool,
+    /// The loop-reduction supervisor after this step (`None` unless `reduction.enabled`).
+    pub reduction: Option<ReductionTelemetry>,
 }
 
 impl Telemetry {
@@ -734,12 +746,36 @@ impl Navigator {
             }
         }
 
+        // Loop reduction (opt-in): the supervisor may take q3 over.
+        let withdraw_u3 = if self.params.reduction.enabled {
+            let cmd = self.state.reduction.update(
+                &self.params.reduction,
+                shape,
+                q[2],
+                self.limits.position_min[2],
+            );
+            tel.reduction = Some(self.state.reduction.telemetry());
+            match cmd {
+                ReductionCommand::Withdraw { speed_m_s } => {
+                    Some(-(speed_m_s / vmax[2]).clamp(0.0, 1.0))
+                }
+                ReductionCommand::Follow => None,
+            }
+        } else {
+            None
+        };
+
         // 4-5. Insertion bound and the law (see `crate::laws` and `crate::mpc`).
         let faulted = motors.faults.iter().any(|f| f.any()) || !q_ok;
         let method = self.params.method;
         let shared = self.params.insertion_mode == InsertionMode::SharedPolicy;
-        // q3dot_max as a fraction of the drive's limit: the MPC's bound in every mode.
-        let u3_cap = (self.params.insertion.max_speed_m_s / vmax[2]).clamp(0.0, 1.0);
+        // q3dot_max as a fraction of the drive's limit: the MPC's bound in every mode (0 while
+        // the loop reduction withdraws: the law then steers only).
+        let u3_cap = if withdraw_u3.is_some() {
+            0.0
+        } else {
+            (self.params.insertion.max_speed_m_s / vmax[2]).clamp(0.0, 1.0)
+        };
         let mut u = [0.0; 3];
         match e_n {
             _ if method == ControlMethod::Blind && !faulted => {
@@ -914,9 +950,23 @@ impl Navigator {
                 self.state.warm.clear();
             }
         }
+        // The loop reduction's withdrawal replaces the law's insertion (not a stop's zero).
+        let withdrawing = match withdraw_u3 {
+            Some(u3) if tel.law != Law::Stop => {
+                u[2] = u3;
+                true
+            }
+            _ => false,
+        };
 
-        // 6. Limits: speed, position over the next period, qdot_3 >= 0, finite.
-        let mut qdot = [u[0] * vmax[0], u[1] * vmax[1], (u[2] * vmax[2]).max(0.0)];
+        // 6. Limits: speed, position over the next period, qdot_3 >= 0 (but while the loop
+        // reduction withdraws), finite.
+        let u3 = u[2] * vmax[2];
+        let mut qdot = [
+            u[0] * vmax[0],
+            u[1] * vmax[1],
+            if withdrawing { u3 } else { u3.max(0.0) },
+        ];
         if !qdot.iter().all(|v| v.is_finite()) {
             qdot = [0.0; 3];
             tel.law = Law::Stop;
@@ -927,7 +977,9 @@ impl Navigator {
         } else {
             [0.0; 3]
         };
-        clamped[2] = clamped[2].max(0.0);
+        if !withdrawing {
+            clamped[2] = clamped[2].max(0.0);
+        }
         for v in clamped.iter_mut() {
             if !v.is_finite() {
                 *v = 0.0;
@@ -1120,6 +1172,53 @@ mod tests {
             Navigator::new(params(), l, Box::new(Blob(0, 0))),
             Err(NavigatorError::Limits(_))
         ));
+    }
+
+    /// With the loop reduction on, a shaft pushed against a stalled tip (the FBG shape bows out
+    /// while q3 advances) makes the navigator withdraw at the configured speed while the MPC
+    /// still steers; with it off (the default) the same inputs never withdraw.
+    #[test]
+    fn loop_reduction_withdraws_while_the_servo_steers() {
+        use crate::reduction::test_shapes::shape;
+        let run = |enabled: bool| {
+            let mut p = params();
+            p.reduction.enabled = enabled;
+            let mut nav = Navigator::new(p, limits(), Box::new(Blob(40, 32))).unwrap();
+            let mut out = Vec::new();
+            for k in 0..80u64 {
+                let t = k * 33_333_333;
+                let q3 = 0.4 + 0.002 * k as f64;
+                let motors = MotorState::at_rest(Stamp::new(t, k), [0.0, 0.0, q3]);
+                let obs = FeatureObservation {
+                    stamp: Stamp::new(t, k),
+                    p_px: Some([40.0, 32.0]),
+                    width: 64,
+                    height: 64,
+                };
+                let est = shape(q3, 0.4, q3 - 0.4);
+                let s = nav.step_feature(Stamp::new(t, k), &motors, Some(obs), Some(&est));
+                out.push((s.command.velocity, s.telemetry.law, s.telemetry.reduction));
+            }
+            out
+        };
+        let off = run(false);
+        assert!(off
+            .iter()
+            .all(|(v, _, r)| v[2] >= 0.0 && r.is_none() && v.iter().all(|x| x.is_finite())));
+        let on = run(true);
+        let k = on
+            .iter()
+            .position(|(v, _, _)| v[2] < 0.0)
+            .expect("the reduction withdraws");
+        let (v, law, r) = on[k];
+        let r = r.unwrap();
+        assert!(r.triggered && r.count == 1, "{r:?}");
+        assert!(matches!(r.phase, crate::ReductionPhase::Withdrawing { .. }));
+        assert!((v[2] + 0.01).abs() < 1e-12, "withdraws at 10 mm/s: {v:?}");
+        assert_eq!(law, Law::Mpc);
+        // The lumen sits right of centre: the servo keeps steering q2 as without the reduction.
+        assert!(v[1] < 0.0, "{v:?}");
+        assert!(on[..k].iter().all(|(v, _, _)| v[2] >= 0.0));
     }
 
     #[test]

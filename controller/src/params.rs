@@ -321,6 +321,9 @@ pub struct NavigatorParams {
     pub mpc: crate::mpc::MpcParams,
     /// Region-of-interest extraction.
     pub roi: crate::roi::RoiParams,
+    /// Loop reduction (beyond the paper; off by default): withdraw the shaft when the FBG
+    /// follow-the-leader detector sees it loop ([`crate::reduction`]).
+    pub reduction: crate::reduction::ReductionParams,
 }
 
 impl Default for NavigatorParams {
@@ -363,6 +366,7 @@ impl Default for NavigatorParams {
             shape_measurement_var: 0.25,
             mpc: crate::mpc::MpcParams::default(),
             roi: crate::roi::RoiParams::default(),
+            reduction: crate::reduction::ReductionParams::default(),
         }
     }
 }
@@ -507,6 +511,7 @@ impl NavigatorParams {
         if !(p.centred_error >= 0.0 && p.stop_error > p.centred_error) {
             return Err("controller.insertion: need 0 <= centred_error < stop_error".into());
         }
+        self.reduction.validate()?;
         self.roi.validate()
     }
 }

@@ -23,7 +23,8 @@
 //!      range (the command is clamped so that the next period stays inside the range);
 //!    * **degraded** (recent dropped frames, a rejected motor reading, a lagging axis, energy
 //!      above [`SupervisorParams::energy_slow_fraction`] of its limit): insertion is slowed
-//!      by [`SupervisorParams::degraded_insertion_scale`] (stopped for the energy case);
+//!      by [`SupervisorParams::degraded_insertion_scale`] (stopped for the energy case, where a
+//!      withdrawal, the loop reduction's, still passes);
 //!      deflection follows the navigator, which runs on its prediction;
 //!    * **hold** (no usable frame for [`SupervisorParams::vision_hold_s`]): insertion and
 //!      deflection stop until frames return;
@@ -830,8 +831,11 @@ impl Supervisor {
             v = [0.0; 3];
         } else if stop_insertion || t_ns < self.state.degraded_until_ns {
             mode = Mode::Degraded;
+            // Stopping insertion leaves a withdrawal (the loop reduction's) alone: pulling back
+            // lowers the stored energy. The paper's laws never command q3dot < 0, so for them
+            // this is the former `0.0`.
             v[2] = if stop_insertion {
-                0.0
+                v[2].min(0.0)
             } else {
                 v[2] * p.degraded_insertion_scale
             };
