@@ -27,7 +27,9 @@
 //!      withdrawal, the loop reduction's, still passes);
 //!      deflection follows the navigator, which runs on its prediction;
 //!    * **hold** (no usable frame for [`SupervisorParams::vision_hold_s`]): insertion and
-//!      deflection stop until frames return;
+//!      deflection stop until frames return; frames that arrive black or saturated (the lens
+//!      against the wall) count as frames without a lumen, so the retraction below frees the
+//!      lens once they last [`SupervisorParams::lost_retract_after_s`];
 //!    * **retract** (the camera works but no lumen for
 //!      [`SupervisorParams::lost_retract_after_s`]): the shaft is withdrawn at
 //!      [`SupervisorParams::retract_speed_m_s`], at most [`SupervisorParams::retract_distance_m`]
@@ -786,8 +788,19 @@ impl Supervisor {
             self.degrade_for(t_ns, 0.5);
         }
         let hold = vision_age_s.is_some_and(|a| a > p.vision_hold_s);
-        let lumen_seen = step.telemetry.y.is_some() && step.telemetry.roi_found != Some(false);
-        let camera_fresh = frame.camera.is_some();
+        // A black or saturated frame that did arrive is a camera that works and sees no lumen:
+        // the lens pressed into the wall (the "red-out" of colonoscopy), where holding still
+        // never clears the view. It counts towards the lost-lumen retraction like any frame
+        // without a lumen; a missing, stale, frozen or invalid frame does not (a camera fault:
+        // the supervisor holds).
+        let occluded_now = self
+            .state
+            .detections
+            .iter()
+            .any(|d| matches!(d, Detection::CameraBlackout | Detection::CameraSaturated));
+        let lumen_seen =
+            !occluded_now && step.telemetry.y.is_some() && step.telemetry.roi_found != Some(false);
+        let camera_fresh = frame.camera.is_some() || occluded_now;
         if camera_fresh && !lumen_seen {
             self.state.lost_s += dt_s;
         } else if lumen_seen && camera_fresh {
@@ -806,7 +819,7 @@ impl Supervisor {
         if self.state.halted.is_some() {
             mode = Mode::Halted;
             v = [0.0; 3];
-        } else if hold {
+        } else if hold && !(occluded_now && lost && !self.state.retract_spent) {
             mode = Mode::Hold;
             v = [0.0; 3];
         } else if lost && !self.state.retract_spent {
@@ -1013,6 +1026,57 @@ mod tests {
             Mode::Degraded,
             "frames are back, insertion still slowed for a while"
         );
+    }
+
+    #[test]
+    fn a_lens_against_the_wall_retracts_but_a_dead_camera_only_holds() {
+        // 10 s of black frames that do arrive (the lens pressed into the wall): after the hold,
+        // the lost-lumen retraction pulls back its bounded distance, then holds. 10 s of no
+        // frames at all (a camera fault): hold throughout, no withdrawal.
+        let p = SupervisorParams::default();
+        for arriving in [true, false] {
+            let mut s = Supervisor::new(p.clone(), limits());
+            let mut q3 = 0.3;
+            let mut k = 0;
+            for _ in 0..5 {
+                let f = s.check_inputs(frame(k, [0.0, 0.0, q3], 100));
+                let (c, _) = s.supervise(&f, &step(f.stamp, [0.0, 0.0, 0.0], true));
+                q3 += c.velocity[2] / 30.0;
+                k += 1;
+            }
+            let mut modes = vec![];
+            let mut q3_max = q3;
+            for _ in 0..300 {
+                let mut f = frame(k, [0.0, 0.0, q3], 0);
+                if !arriving {
+                    f.camera = None;
+                }
+                let f = s.check_inputs(f);
+                let (c, r) = s.supervise(&f, &step(f.stamp, [0.0, 0.0, 0.005], true));
+                if matches!(r.mode, Mode::Hold | Mode::Retract) {
+                    assert!(c.velocity[2] <= 0.0, "inserts blind: {:?}", c.velocity);
+                }
+                modes.push(r.mode);
+                q3 += c.velocity[2] / 30.0;
+                q3_max = q3_max.max(q3);
+                k += 1;
+            }
+            if arriving {
+                assert!(modes.contains(&Mode::Retract), "{modes:?}");
+                assert!(
+                    (q3_max - q3 - p.retract_distance_m).abs() < 0.001,
+                    "retracted {} m",
+                    q3_max - q3
+                );
+                assert_eq!(*modes.last().unwrap(), Mode::Hold);
+            } else {
+                assert!(!modes.contains(&Mode::Retract), "{modes:?}");
+                assert!(
+                    (q3 - q3_max).abs() < 1e-12,
+                    "withdrew to {q3} from {q3_max}"
+                );
+            }
+        }
     }
 
     #[test]
