@@ -466,39 +466,12 @@ mod tests {
     /// the pushed length.
     #[test]
     fn follow_the_leader_residual_tells_sliding_from_bowing() {
-        // The path: 0.3 m straight, then a quarter circle of 0.1 m radius, then straight.
-        let path = |s: f64| -> [f64; 3] {
-            let r = 0.1;
-            let arc = std::f64::consts::FRAC_PI_2 * r;
-            if s <= 0.3 {
-                [0.0, 0.0, s]
-            } else if s <= 0.3 + arc {
-                let a = (s - 0.3) / r;
-                [r - r * a.cos(), 0.0, 0.3 + r * a.sin()]
-            } else {
-                [r + (s - 0.3 - arc), 0.0, 0.3 + r]
-            }
-        };
-        // The fibre: 1.5 m long, proximal end outside on the insertion axis (z < 0); its
-        // inserted part spans the path up to `tip_s` (stretched or compressed along it) plus a
-        // sideways bow, zero at the entry and the tip.
+        // The fibre of the reduction's tests: 1.5 m, proximal end outside on the insertion axis;
+        // its inserted part spans a bent path (0.3 m straight, a quarter circle of 0.1 m,
+        // straight) up to `tip_s` plus a sideways bow, zero at the entry and the tip.
         let fibre = |inserted: f64, tip_s: f64, bow: f64| -> (Vec<[f64; 3]>, Vec<f64>) {
-            let len = 1.5;
-            let s: Vec<f64> = (0..=300).map(|k| len * k as f64 / 300.0).collect();
-            let pts = s
-                .iter()
-                .map(|&si| {
-                    let sigma = si - (len - inserted);
-                    if sigma <= 0.0 {
-                        [0.0, 0.0, sigma]
-                    } else {
-                        let mut p = path(sigma * tip_s / inserted);
-                        p[1] += bow * (std::f64::consts::PI * sigma / inserted).sin();
-                        p
-                    }
-                })
-                .collect();
-            (pts, s)
+            let e = crate::reduction::test_shapes::shape(inserted, tip_s, bow);
+            (e.points_m, e.s_m)
         };
         let mut ftl = FollowTheLeader::new(0.05, 0.01, 0.0);
         let mut last = None;
