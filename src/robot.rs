@@ -963,7 +963,9 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         } else {
             since_frame_s + dt_s
         };
-        if t.roi_found == Some(false) || t.y.is_none() || since_frame_s > 3.0 * dt_s {
+        // A black or saturated frame that arrived counts as a frame without a lumen.
+        let occluded = r.supervisor.lumen_occluded();
+        if t.roi_found == Some(false) || t.y.is_none() || occluded || since_frame_s > 3.0 * dt_s {
             lost_s += dt_s;
         } else if t.roi_found == Some(true) {
             lost_s = 0.0;

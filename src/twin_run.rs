@@ -430,7 +430,10 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         metrics.progress_m = truth.progress_m;
         metrics.insertion_m = truth.insertion_m;
         metrics.encoder_insertion_m = r.frame.motors.position[2];
-        if t.roi_found == Some(false) || t.y.is_none() {
+        // A black or saturated frame that arrived is a step without a lumen, whatever the
+        // navigator's last feature says (the supervisor drops the frame, so the navigator holds
+        // its previous one; with oracle depth that feature would even come from the truth).
+        if t.roi_found == Some(false) || t.y.is_none() || r.supervisor.lumen_occluded() {
             lost_s += dt_s;
         } else {
             lost_s = 0.0;

@@ -56,11 +56,15 @@ fn a_stalled_motor_does_not_follow_then_recovers() {
     );
 }
 
-/// Wheel slip (grip 0 for 1 s): the wheels' encoder q3 goes on counting while the shaft's
-/// true insertion stays behind; before and after the episode the shaft follows the wheels.
+/// Wheel slip (grip 0 for 1 s): the wheels exert no axial force, so the shaft's travel is no
+/// longer the encoder's. The encoder goes on counting the wheels' 10 mm/s; the shaft moves on
+/// its own: in this straight start the tip hangs off the frictionless guide into the rectum and
+/// its weight draws the shaft in (as a rope over a pulley; with gravity off the shaft instead
+/// coasts and falls behind). After the episode the shaft follows the wheels again, but the
+/// travel lost or gained during it stays: from then on the encoder's q3 misreads the true
+/// insertion by a constant offset, which is what a slip detector (FBG vs encoder) must catch.
 #[test]
-#[ignore = "fails today: with grip 0 the twin's shaft advanced 27.8 mm in the 1.1 s episode against the encoder's 11.0 mm (more than the wheels, not less); under investigation, see the ci report"]
-fn wheel_slip_loses_travel_the_encoder_still_counts() {
+fn wheel_slip_decouples_the_shaft_from_the_encoder_and_leaves_an_offset() {
     let (mut s, dir) = task3();
     s.faults.wheel_slip.start_s = 1.0;
     s.faults.wheel_slip.duration_s = 1.0;
@@ -93,27 +97,34 @@ fn wheel_slip_loses_travel_the_encoder_still_counts() {
         p.inner().truth().insertion_m,
     );
     let before = at(&mut p, period, 0.0, 0.9);
-    let during = at(&mut p, period, 0.9, 2.0);
-    let after = at(&mut p, period, 2.0, 3.0);
+    let during = at(&mut p, period, 0.9, 2.1);
+    let after = at(&mut p, period, 2.1, 3.0);
     let d = |a: (f64, f64), b: (f64, f64)| (b.0 - a.0, b.1 - a.1);
     let (enc, ins) = d(start, before);
     assert!(
-        enc > 0.006 && ins > 0.7 * enc,
-        "before the slip the shaft follows: encoder {enc}, shaft {ins}"
+        enc > 0.006 && (ins - enc).abs() < 0.05 * enc,
+        "before the slip the shaft follows the wheels: encoder {enc}, shaft {ins}"
     );
     let (enc, ins) = d(before, during);
     assert!(
-        enc > 0.009,
+        enc > 0.011,
         "the wheels keep turning during the slip: {enc}"
     );
     assert!(
-        ins < 0.3 * enc,
-        "the shaft stays behind during the slip: encoder {enc}, shaft {ins}"
+        (ins - enc).abs() > 0.3 * enc,
+        "during the slip the shaft does not move with the wheels: encoder {enc}, shaft {ins}"
     );
     let (enc, ins) = d(during, after);
     assert!(
-        enc > 0.008 && ins > 0.7 * enc,
-        "after the slip the shaft follows again: encoder {enc}, shaft {ins}"
+        enc > 0.008 && (ins - enc).abs() < 0.05 * enc,
+        "after the slip the shaft follows the wheels again: encoder {enc}, shaft {ins}"
+    );
+    let offset = |x: (f64, f64)| x.1 - x.0;
+    assert!(
+        (offset(after) - offset(during)).abs() < 0.5e-3 && offset(after).abs() > 3e-3,
+        "the slip leaves a lasting offset between encoder and shaft: {} mm at its end, {} mm later",
+        offset(during) * 1e3,
+        offset(after) * 1e3
     );
 }
 

@@ -19,6 +19,18 @@ fn task3() -> (Scenario, PathBuf) {
     (s, dir.to_path_buf())
 }
 
+/// The same Task 3 start driven blind (insertion only, tip straight) 10 cm in: the straight
+/// tip sags onto the rectum's floor within about 3 s and drags along it (contact forces up to
+/// about 0.5 N, penetration up to about 0.1 mm into the rigid wall), so the wall stops have a
+/// run to act on whatever the steering controllers do.
+fn task3_blind() -> (Scenario, PathBuf) {
+    let (mut s, dir) = task3();
+    s.controller.method = endotwin_controller::ControlMethod::Blind;
+    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.10);
+    s.goal.time_limit_s = 30.0;
+    (s, dir)
+}
+
 fn run(s: &Scenario, dir: &Path) -> (Metrics, String) {
     let r = run_scenario(s, dir, &RunOptions::default()).expect("the run completes");
     (r.metrics, r.trace)
@@ -47,10 +59,14 @@ fn the_unmodified_run_reaches_its_goal() {
 }
 
 #[test]
-#[ignore = "needs a run with wall contact: the 5 cm Task 3 run never touches the phantom's wall (max contact 0 N); to be rebuilt on a longer or steered run"]
 fn contact_force_over_its_window_stops_the_run() {
-    let (s, dir) = task3();
+    let (s, dir) = task3_blind();
     let (free, trace) = run(&s, &dir);
+    assert!(
+        free.success,
+        "without a lower limit the blind run arrives: {}",
+        free.reason
+    );
     let f = column(&trace, "max_contact_n");
     let peak = f.iter().cloned().fold(0.0, f64::max);
     assert!(peak > 0.0, "the short run touches the phantom's wall");
@@ -101,9 +117,8 @@ fn contact_force_over_its_window_stops_the_run() {
 }
 
 #[test]
-#[ignore = "needs a run that presses into the wall: with issue 19's controller and the scenarios' MPC damping the 5 cm Task 3 run never penetrates (max penetration 0 mm, measured on branch ctl2); it passed with the undamped MPC, which chattered into the wall; to be rebuilt on a longer or steered run like the contact-force test"]
 fn penetration_beyond_its_limit_stops_the_run() {
-    let (s, dir) = task3();
+    let (s, dir) = task3_blind();
     let (free, _) = run(&s, &dir);
     assert!(
         free.max_penetration_mm > 0.0,
@@ -158,8 +173,10 @@ fn elastic_energy_beyond_its_limit_stops_the_run() {
     }
 }
 
+/// A blackout is a camera that works and sees no lumen: the black frames arrive (the
+/// supervisor drops them and the navigator holds its last feature, which with oracle depth
+/// would still come from the truth), so the runner counts each as a step without a lumen.
 #[test]
-#[ignore = "finding: a 3 s camera blackout does not count as a lost lumen for the twin's stop (the run succeeded with a 1 s timeout); the supervisor holds the motors instead, see the ci report"]
 fn a_lost_lumen_stops_the_run_after_its_timeout() {
     let (mut s, dir) = task3();
     // The image goes black for 3 s at t = 1 s: no lumen can be found.

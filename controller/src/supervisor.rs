@@ -287,6 +287,22 @@ pub struct SupervisorReport {
     pub changed: bool,
 }
 
+impl SupervisorReport {
+    /// Whether this step's frame arrived black or saturated: a working camera that sees no
+    /// lumen (the lens against the wall). Runners count such a step as one without a lumen,
+    /// as the supervisor's own lost-lumen clock does.
+    pub fn lumen_occluded(&self) -> bool {
+        occluded(&self.detections)
+    }
+}
+
+/// Whether the detections include a black or saturated frame that arrived.
+fn occluded(detections: &[Detection]) -> bool {
+    detections
+        .iter()
+        .any(|d| matches!(d, Detection::CameraBlackout | Detection::CameraSaturated))
+}
+
 #[derive(Debug, Clone, Default)]
 struct State {
     last_good_motors: Option<MotorState>,
@@ -793,11 +809,7 @@ impl Supervisor {
         // never clears the view. It counts towards the lost-lumen retraction like any frame
         // without a lumen; a missing, stale, frozen or invalid frame does not (a camera fault:
         // the supervisor holds).
-        let occluded_now = self
-            .state
-            .detections
-            .iter()
-            .any(|d| matches!(d, Detection::CameraBlackout | Detection::CameraSaturated));
+        let occluded_now = occluded(&self.state.detections);
         let lumen_seen =
             !occluded_now && step.telemetry.y.is_some() && step.telemetry.roi_found != Some(false);
         let camera_fresh = frame.camera.is_some() || occluded_now;
