@@ -25,6 +25,8 @@
 //!   collider every step, or hundreds of ring bodies and joints, costs far more than the
 //!   scope's own solve, and the loop must keep running at twice real time on one core.
 
+use nalgebra::{UnitQuaternion, Vector3};
+
 use crate::config::{TissueConfig, WallModel};
 use crate::phantom::{Centreline, TriMesh};
 
@@ -827,16 +829,22 @@ impl Colon {
         out: &mut Vec<[f64; 3]>,
     ) {
         out.clear();
-        // Per fine segment: w = a x b and c = a . b of the rest (a) and deformed (b) tangents.
+        // Per fine segment: the minimal rotation of the rest tangent onto the deformed one.
         let (rp, dp) = (&self.rest.points, &self.deformed.points);
-        let rot: Vec<([f64; 3], f64)> = (0..rp.len().saturating_sub(1))
+        let rot: Vec<UnitQuaternion<f64>> = (0..rp.len().saturating_sub(1))
             .map(|k| {
-                let a = normalize(sub(rp[k + 1], rp[k]));
-                let b = normalize(sub(dp[k + 1], dp[k]));
-                (cross(a, b), dot(a, b))
+                let a = Vector3::from(normalize(sub(rp[k + 1], rp[k])));
+                let b = Vector3::from(normalize(sub(dp[k + 1], dp[k])));
+                UnitQuaternion::rotation_between(&a, &b).unwrap_or_else(UnitQuaternion::identity)
             })
             .collect();
         let s_m = &self.rest.s_m;
+        let segment = |s: f64| {
+            s_m.partition_point(|&x| x <= s)
+                .saturating_sub(1)
+                .min(rot.len().saturating_sub(1))
+        };
+        let hinges = self.hinges(&rot, &segment);
         for (v, (s, bin, r)) in rest.iter().zip(params) {
             let (i, t) = self.node_at(*s);
             let j = if t < 0.5 {
@@ -845,17 +853,25 @@ impl Colon {
                 (i + 1).min(self.node_s.len() - 1)
             };
             let w = self.wall_yield_m(j, *bin);
-            let k = s_m
-                .partition_point(|&x| x <= *s)
-                .saturating_sub(1)
-                .min(rot.len().saturating_sub(1));
-            // Rodrigues' formula for the rotation taking a onto b: v + w x v + w x (w x v) / (1 + c).
-            let r_def = match rot.get(k) {
-                Some(&(ax, c)) if c > -0.999 => {
-                    let wv = cross(ax, *r);
-                    add(add(*r, wv), scale(cross(ax, wv), 1.0 / (1.0 + c)))
+            let hinge = hinges.iter().find(|h| (*s - h.s_m).abs() < h.half_width_m);
+            let (foot_def, r_def) = match hinge {
+                // Inside a hinge's fan: the ring turns about the hinge point, part way from the
+                // leg before to the leg after by its place in the fan.
+                Some(h) => {
+                    let lambda = (*s - h.s_m + h.half_width_m) / (2.0 * h.half_width_m);
+                    let q = h.before.slerp(&h.after, lambda);
+                    (h.point, (q * Vector3::from(*r)).into())
                 }
-                _ => *r,
+                None => {
+                    let q = rot
+                        .get(segment(*s))
+                        .copied()
+                        .unwrap_or_else(UnitQuaternion::identity);
+                    (
+                        add(sub(*v, *r), self.displacement_at(*s)),
+                        (q * Vector3::from(*r)).into(),
+                    )
+                }
             };
             let rn = norm(r_def);
             let radial = if rn > 1e-9 {
@@ -863,10 +879,74 @@ impl Colon {
             } else {
                 [0.0; 3]
             };
-            let foot_def = add(sub(*v, *r), self.displacement_at(*s));
             out.push(add(add(foot_def, r_def), radial));
         }
     }
+
+    /// Where the drawn wall fans about a fold of the deformed centreline.
+    ///
+    /// The displacement field is linear between nodes, so where the colon folds (a wrinkled
+    /// colon bends at its wrinkling moment, which concentrates the turn on the node under the
+    /// load) the deformed centreline turns by a finite angle at a node, and the contact law's
+    /// wall, the tube around that polyline, has a round outer side there: a sphere about the
+    /// node. Rings that each turned with their own leg would leave that wedge to a few long
+    /// chords that cut into the lumen (to 0.76 of the radius at a 71-degree fold), and a lens
+    /// pressed into the wedge would sit outside the drawn wall. So the rings within
+    /// `r tan(turn / 2)` of the node (the part of each leg whose inner side lies inside the other
+    /// leg's tube anyway), at most half a node spacing, are drawn as a fan about the node
+    /// instead, their rotation interpolated from one leg's to the other's: their outer side then
+    /// lies on the sphere. Folds of less than [`HINGE_MIN_TURN_RAD`] are drawn as they are.
+    fn hinges(&self, rot: &[UnitQuaternion<f64>], segment: &dyn Fn(f64) -> usize) -> Vec<Hinge> {
+        let m = self.node_s.len();
+        if m < 3 || rot.is_empty() {
+            return Vec::new();
+        }
+        let h = self.node_s[m - 1] / (m - 1) as f64;
+        (1..m - 1)
+            .filter_map(|j| {
+                let s = self.node_s[j];
+                let (kb, ka) = (segment(s - 0.25 * h), segment(s + 0.25 * h));
+                let (before, after) = (rot[kb], rot[ka]);
+                // The deformed legs' turn beyond the rest centreline's own.
+                let turn_between = |c: &Centreline| {
+                    let (a, b) = (c.tangent_at(s - 0.25 * h), c.tangent_at(s + 0.25 * h));
+                    dot(a, b).clamp(-1.0, 1.0).acos()
+                };
+                let turn = turn_between(&self.deformed) - turn_between(&self.rest);
+                if turn.is_nan() || turn <= HINGE_MIN_TURN_RAD {
+                    return None;
+                }
+                let half_width_m =
+                    (self.rest.radius_at(s) * (0.5 * turn.min(2.5)).tan()).min(0.5 * h);
+                Some(Hinge {
+                    s_m: s,
+                    half_width_m,
+                    point: self.deformed.point_at(s),
+                    before,
+                    after,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Smallest fold of the deformed centreline at a node drawn as a fan (see `Colon::hinges`), in
+/// radians: below it the chords between the legs' rings sag by less than 0.1 % of the radius
+/// (1 - cos(turn / 2)).
+pub const HINGE_MIN_TURN_RAD: f64 = 0.09;
+
+/// A fold of the deformed centreline at a node, drawn as a fan of rings about it.
+struct Hinge {
+    /// Material arc length of the node, metres.
+    s_m: f64,
+    /// Rings within this arc length of the node are drawn in the fan, metres.
+    half_width_m: f64,
+    /// The deformed centreline at the node.
+    point: [f64; 3],
+    /// Rest-to-deformed rotation of the leg before the node.
+    before: UnitQuaternion<f64>,
+    /// The same for the leg after.
+    after: UnitQuaternion<f64>,
 }
 
 #[cfg(test)]
@@ -1154,6 +1234,73 @@ mod tests {
         assert!(
             worst < 0.0005,
             "drawn wall off the lumen radius by {worst} m (turn {turn} rad)"
+        );
+    }
+
+    #[test]
+    fn the_drawn_wall_encloses_the_contact_laws_lumen_at_a_hinge() {
+        // The wrinkled colon under a 3 N lateral load folds at the node under the load: the
+        // deformed centreline kinks there and the contact law's wall around it has a round outer
+        // side (a sphere about the node). The drawn wall must not cut inside it, or a lens in the
+        // outer wedge sits outside the drawn tube and sees a black frame: every triangle's
+        // centroid and edge midpoints on the outer side near the hinge lie at least 97 % of the
+        // lumen radius from the deformed centreline.
+        let p = straight_phantom(1.2).unwrap();
+        let mut colon = Colon::new(
+            &p.centreline,
+            &TissueConfig {
+                tether_stiffness_n_per_m2: 100.0,
+                ..compliant()
+            },
+            0.002,
+        )
+        .unwrap();
+        let params = colon.vertex_params(&p.mesh);
+        for _ in 0..3000 {
+            colon.apply_load(0.6, [3.0, 0.0, 0.0]);
+            colon.step();
+        }
+        let (b0, b1) = (
+            colon.centreline().tangent_at(0.55),
+            colon.centreline().tangent_at(0.65),
+        );
+        let kink = dot(b0, b1).clamp(-1.0, 1.0).acos();
+        assert!(kink > 0.5, "the colon did not fold at the load: {kink} rad");
+        // The outer side of the fold: against the load.
+        let outer = normalize(sub(b0, b1));
+        let hinge = colon.centreline().point_at(0.6);
+        let mut out = Vec::new();
+        colon.deform_vertices(&p.mesh.vertices, &params, &mut out);
+        let mut worst = f64::INFINITY;
+        let mut checked = 0;
+        for tri in &p.mesh.triangles {
+            let v = tri.map(|k| out[k as usize]);
+            if tri
+                .iter()
+                .any(|&k| (params[k as usize].0 - 0.6).abs() > 0.08)
+            {
+                continue;
+            }
+            let c = scale(add(add(v[0], v[1]), v[2]), 1.0 / 3.0);
+            for q in [
+                c,
+                scale(add(v[0], v[1]), 0.5),
+                scale(add(v[1], v[2]), 0.5),
+                scale(add(v[2], v[0]), 0.5),
+            ] {
+                if dot(normalize(sub(q, hinge)), outer) < 0.5 {
+                    continue;
+                }
+                let (_, d) = colon.centreline().project(q);
+                worst = worst.min(d / 0.025);
+                checked += 1;
+            }
+        }
+        assert!(checked > 20, "too few outer points checked: {checked}");
+        eprintln!("outer side at the hinge: {worst:.3} of the radius, kink {kink:.2} rad, {checked} points");
+        assert!(
+            worst > 0.97,
+            "the drawn wall cuts into the lumen at the hinge: {worst} of the radius (kink {kink} rad)"
         );
     }
 }
