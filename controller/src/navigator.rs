@@ -48,6 +48,7 @@
 //! replayed; the depth estimator and the shape sensor are not state and are passed in.
 
 use endotwin_hal::{FbgSample, MotorCommand, MotorLimits, MotorState, SensorFrame, Stamp};
+use nalgebra::Matrix2x3;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -603,6 +604,19 @@ impl Navigator {
         step
     }
 
+    /// One control step from a feature measurement: the stages of the paper's loop (Fig. 1),
+    /// each a named function below documented with the equation it implements.
+    ///
+    /// 1. [`Navigator::feature_error`]: e = y - y_d (section II.B);
+    /// 2. [`Navigator::adapt_image_jacobian`]: ydot~ (eq. esti_visFlowE) and W^dot
+    ///    (eq. adaptive); [`jacobian_telemetry`]: J^(q) (eq. visJnn);
+    /// 3. [`Navigator::observe_shape`]: the shape flow error, J_s, the Kalman filter and E
+    ///    (eqs. fbgCons1-3);
+    /// 4. [`Navigator::loop_reduction`] (opt-in) and, in [`Navigator::law`], the insertion
+    ///    bound q3dot_max ([`InsertionBound`]);
+    /// 5. the law ([`Navigator::blind_law`], [`Navigator::servo_law`]: velocity law,
+    ///    exploration, centroid or [`Navigator::mpc_law`], eqs. visOpti, visCons1, fbgCons1-3);
+    /// 6. [`Navigator::limit_command`]: the motor limits.
     fn control(
         &mut self,
         stamp: Stamp,
@@ -611,6 +625,82 @@ impl Navigator {
         shape: Option<&ShapeEstimate>,
         mut tel: Telemetry,
     ) -> Step {
+        let inp = self.step_inputs(stamp, motors);
+        // Gamma_W^-1 as of the last step (before this step's exploration update).
+        let gains = self.adapt_gains();
+
+        // 1. The feature tracker and the image error.
+        let feat = self.feature_error(obs.as_ref(), &mut tel);
+
+        // 2. Image flow error and adaptation (eq. esti_visFlowE, eq. adaptive). The networks
+        // are taken out of the state for the step and put back before it ends.
+        let mut net = self.state.image_net.take().unwrap_or_else(|| {
+            ImageJacobianNet::new(
+                Self::basis(&self.params, &self.limits),
+                self.params.initial_jacobian,
+            )
+        });
+        if feat.new_frame {
+            self.adapt_image_jacobian(&mut net, obs, &feat, &inp, &gains, &mut tel);
+        }
+        let (jn, smin) = jacobian_telemetry(&net, inp.q, &mut tel);
+
+        // 3. Shape: flow error, J_s adaptation, Kalman filter, measured energy.
+        self.observe_shape(shape, &inp, &mut tel);
+
+        // Loop reduction (opt-in): the supervisor may take q3 over.
+        let withdraw_u3 = self.loop_reduction(shape, &inp, &mut tel);
+
+        // 4-5. Insertion bound and the law (see `crate::laws` and `crate::mpc`).
+        let law_in = LawInputs {
+            inp: &inp,
+            faulted: motors.faults.iter().any(|f| f.any()) || !inp.q_ok,
+            feat: &feat,
+            jn: &jn,
+            sigma_min: smin,
+            withdrawing: withdraw_u3.is_some(),
+        };
+        let mut u = self.law(&mut net, &law_in, &mut tel);
+        self.state.image_net = Some(net);
+        // The loop reduction's withdrawal replaces the law's insertion (not a stop's zero).
+        let withdrawing = match withdraw_u3 {
+            Some(u3) if tel.law != Law::Stop => {
+                u[2] = u3;
+                true
+            }
+            _ => false,
+        };
+
+        // 6. Limits.
+        let clamped = self.limit_command(&inp, u, withdrawing, &mut tel);
+        self.state.last_command = clamped;
+        self.state.last_stamp = Some(stamp);
+        self.state.steps += 1;
+        Step {
+            command: MotorCommand {
+                stamp,
+                velocity: clamped,
+            },
+            telemetry: tel,
+            roi: None,
+            depth: None,
+            shape: None,
+        }
+    }
+
+    /// Gamma_W^-1 of eq. adaptive: the exploration's while one is under way, else the
+    /// servo's.
+    fn adapt_gains(&self) -> adaptive::AdaptGains {
+        if self.state.explore.active {
+            self.params.gains()
+        } else {
+            self.params.servo_gains()
+        }
+    }
+
+    /// The step's time and motor reading: dt (the period since the last step, clamped to
+    /// [1 ms, 0.5 s] for the prediction; `default_dt_s` on the first step), q, qdot_max.
+    fn step_inputs(&self, stamp: Stamp, motors: &MotorState) -> StepInputs {
         let dt = match self.state.last_stamp {
             Some(prev) if stamp.t_ns > prev.t_ns => (stamp.t_ns - prev.t_ns) as f64 * 1e-9,
             _ => 0.0,
@@ -620,21 +710,25 @@ impl Navigator {
         } else {
             self.params.default_dt_s
         };
-        let vmax = self.limits.velocity_max;
-        let q = motors.position;
-        let q_ok = motors.is_finite();
-        // Gamma_W^-1: the exploration's while one is under way (as of the last step), else the
-        // servo's.
-        let gains = if self.state.explore.active {
-            self.params.gains()
-        } else {
-            self.params.servo_gains()
-        };
-        let shape_gains = self.params.shape_gains();
+        StepInputs {
+            stamp,
+            q: motors.position,
+            q_ok: motors.is_finite(),
+            vmax: self.limits.velocity_max,
+            dt_pred,
+        }
+    }
 
-        // 1. The feature tracker.
+    /// Stage 1, the image error (section II.B): the tracker's feature y (the low-passed centre
+    /// of mass p of Omega), the desired feature y_d = p_d (the image centre by default) and
+    /// e = y - y_d, in pixels and normalised, e_n = e / (W / 2).
+    fn feature_error(
+        &mut self,
+        obs: Option<&FeatureObservation>,
+        tel: &mut Telemetry,
+    ) -> FeatureError {
         let mut new_frame = false;
-        if let Some(o) = &obs {
+        if let Some(o) = obs {
             self.state.image_width = o.width;
             self.state.image_height = o.height;
             tel.roi_found = Some(o.p_px.is_some());
@@ -666,301 +760,363 @@ impl Navigator {
             tel.e_px = Some([y[0] - y_d[0], y[1] - y_d[1]]);
             tel.e_norm = Some(en);
         }
-
-        // 2. Image flow error and adaptation (eq. esti_visFlowE, eq. adaptive).
-        let net = self.state.image_net.get_or_insert_with(|| {
-            ImageJacobianNet::new(
-                Self::basis(&self.params, &self.limits),
-                self.params.initial_jacobian,
-            )
-        });
-        if new_frame {
-            let jumped = matches!(
-                tel.track_event,
-                Some(TrackEvent::JumpAccepted | TrackEvent::Acquired)
-            );
-            match (obs, e_n) {
-                (Some(o), Some(en)) if !lost && q_ok => {
-                    let y_n = [
-                        self.state.tracker.y.unwrap_or(y_d)[0] / half,
-                        self.state.tracker.y.unwrap_or(y_d)[1] / half,
-                    ];
-                    if let Some(prev) = self.state.last_frame.filter(|_| !jumped) {
-                        if o.stamp.t_ns > prev.t_ns {
-                            let dtf = (o.stamp.t_ns - prev.t_ns) as f64 * 1e-9;
-                            let ydot = [(y_n[0] - prev.y_n[0]) / dtf, (y_n[1] - prev.y_n[1]) / dtf];
-                            let u = [0, 1, 2].map(|a| (q[a] - prev.q[a]) / dtf / vmax[a]);
-                            let qp = [prev.q[0], prev.q[1]];
-                            let fe = net.flow_error(qp, u, ydot);
-                            net.adapt(qp, u, en, fe, &gains, dtf);
-                            tel.image_flow_error = Some(fe);
-                            tel.image_flow_error_px_s = Some([fe[0] * half, fe[1] * half]);
-                        }
-                    }
-                    self.state.last_frame = Some(FrameMemo {
-                        y_n,
-                        q,
-                        t_ns: o.stamp.t_ns,
-                    });
-                }
-                _ => self.state.last_frame = None,
-            }
+        FeatureError {
+            new_frame,
+            half,
+            y_d,
+            lost,
+            e_n,
         }
-        let jn = net.jacobian([q[0], q[1]]);
-        let jd = nalgebra::Matrix2x3::new(jn[(0, 0)], jn[(0, 1)], 0.0, jn[(1, 0)], jn[(1, 1)], 0.0);
-        let smin = adaptive::sigma_min(&jd);
-        tel.jacobian_n = [
-            [jn[(0, 0)], jn[(0, 1)], jn[(0, 2)]],
-            [jn[(1, 0)], jn[(1, 1)], jn[(1, 2)]],
-        ];
-        tel.jacobian_sigma_min = smin;
-        tel.weight_norm = net.weight_norm();
+    }
 
-        // 3. Shape: flow error, J_s adaptation, Kalman filter, measured energy.
+    /// Stage 2, on a new frame: the image flow error (eq. esti_visFlowE)
+    /// ydot~ = ydot - J^(q') qdot, with ydot and qdot by finite difference since the last frame
+    /// with a feature (q' its motor position), and one step of the composite adaptation law
+    /// (eq. adaptive) W^dot = Gamma_W^-1 [mu_e Q Theta e + mu_y Q Theta ydot~]
+    /// ([`ImageJacobianNet::adapt`]). A jump of the tracker, a lost lumen or a non-finite
+    /// reading breaks the chain of frames.
+    fn adapt_image_jacobian(
+        &mut self,
+        net: &mut ImageJacobianNet,
+        obs: Option<FeatureObservation>,
+        feat: &FeatureError,
+        inp: &StepInputs,
+        gains: &adaptive::AdaptGains,
+        tel: &mut Telemetry,
+    ) {
+        let (q, vmax, half) = (inp.q, inp.vmax, feat.half);
+        let jumped = matches!(
+            tel.track_event,
+            Some(TrackEvent::JumpAccepted | TrackEvent::Acquired)
+        );
+        match (obs, feat.e_n) {
+            (Some(o), Some(en)) if !feat.lost && inp.q_ok => {
+                let y = self.state.tracker.y.unwrap_or(feat.y_d);
+                let y_n = [y[0] / half, y[1] / half];
+                if let Some(prev) = self.state.last_frame.filter(|_| !jumped) {
+                    if o.stamp.t_ns > prev.t_ns {
+                        let dtf = (o.stamp.t_ns - prev.t_ns) as f64 * 1e-9;
+                        let ydot = [(y_n[0] - prev.y_n[0]) / dtf, (y_n[1] - prev.y_n[1]) / dtf];
+                        let u = [0, 1, 2].map(|a| (q[a] - prev.q[a]) / dtf / vmax[a]);
+                        let qp = [prev.q[0], prev.q[1]];
+                        let fe = net.flow_error(qp, u, ydot);
+                        net.adapt(qp, u, en, fe, gains, dtf);
+                        tel.image_flow_error = Some(fe);
+                        tel.image_flow_error_px_s = Some([fe[0] * half, fe[1] * half]);
+                    }
+                }
+                self.state.last_frame = Some(FrameMemo {
+                    y_n,
+                    q,
+                    t_ns: o.stamp.t_ns,
+                });
+            }
+            _ => self.state.last_frame = None,
+        }
+    }
+
+    /// Stage 3: the shape sensing of section III.A-B. The FBG estimate becomes the predictor's
+    /// profile s_a, s_p; [`ShapePredictor::observe`] computes the shape flow error
+    /// sdot~_a = sdot_a - J_s(q') q'dot, adapts J_s (the m_a networks of eq. fbgCons1), runs the
+    /// passive body's Kalman filter and the measured energy E (eq. fbgCons3 at k = 0). The
+    /// first estimate creates the predictor.
+    fn observe_shape(
+        &mut self,
+        shape: Option<&ShapeEstimate>,
+        inp: &StepInputs,
+        tel: &mut Telemetry,
+    ) {
         tel.energy_predicted_j = self.state.predicted_energy_next_j.take();
-        if let (Some(est), Some(el)) = (shape, self.elastic.as_ref()) {
-            tel.energy_fbg_j = Some(est.energy.total()).filter(|v| v.is_finite());
-            if let (Some(profile), true) = (
-                ShapeProfile::from_estimate(est, el, self.params.shape_cell_m),
-                q_ok,
-            ) {
-                match self.state.shape.as_mut() {
-                    Some(sp) => {
-                        let ob = sp.observe(profile, q, est.stamp.t_ns, vmax, &shape_gains);
-                        tel.shape_flow_error = ob.flow_error_norm;
-                        tel.energy_measured_j = Some(ob.energy_j);
-                    }
-                    None => {
-                        tel.energy_measured_j = Some(profile.energy());
-                        let basis = Self::basis(&self.params, &self.limits);
-                        self.state.shape = Some(ShapePredictor::new(
-                            profile,
-                            basis,
-                            q,
-                            est.stamp.t_ns,
-                            self.params.shape_process_var,
-                            self.params.shape_measurement_var,
-                        ));
-                    }
-                }
+        let (Some(est), Some(el)) = (shape, self.elastic.as_ref()) else {
+            return;
+        };
+        tel.energy_fbg_j = Some(est.energy.total()).filter(|v| v.is_finite());
+        let Some(profile) = ShapeProfile::from_estimate(est, el, self.params.shape_cell_m) else {
+            return;
+        };
+        if !inp.q_ok {
+            return;
+        }
+        match self.state.shape.as_mut() {
+            Some(sp) => {
+                let shape_gains = self.params.shape_gains();
+                let ob = sp.observe(profile, inp.q, est.stamp.t_ns, inp.vmax, &shape_gains);
+                tel.shape_flow_error = ob.flow_error_norm;
+                tel.energy_measured_j = Some(ob.energy_j);
+            }
+            None => {
+                tel.energy_measured_j = Some(profile.energy());
+                let basis = Self::basis(&self.params, &self.limits);
+                self.state.shape = Some(ShapePredictor::new(
+                    profile,
+                    basis,
+                    inp.q,
+                    est.stamp.t_ns,
+                    self.params.shape_process_var,
+                    self.params.shape_measurement_var,
+                ));
             }
         }
+    }
 
-        // Loop reduction (opt-in): the supervisor may take q3 over.
-        let withdraw_u3 = if self.params.reduction.enabled {
-            let cmd = self.state.reduction.update(
-                &self.params.reduction,
-                shape,
-                q[2],
-                self.limits.position_min[2],
-            );
-            tel.reduction = Some(self.state.reduction.telemetry());
-            match cmd {
-                ReductionCommand::Withdraw { speed_m_s } => {
-                    Some(-(speed_m_s / vmax[2]).clamp(0.0, 1.0))
-                }
-                ReductionCommand::Follow => None,
+    /// The loop-reduction supervisor (beyond the paper; opt-in, [`crate::reduction`]): while it
+    /// withdraws, the normalised insertion u3 = -v_withdraw / q3dot_max that replaces the law's.
+    fn loop_reduction(
+        &mut self,
+        shape: Option<&ShapeEstimate>,
+        inp: &StepInputs,
+        tel: &mut Telemetry,
+    ) -> Option<f64> {
+        if !self.params.reduction.enabled {
+            return None;
+        }
+        let cmd = self.state.reduction.update(
+            &self.params.reduction,
+            shape,
+            inp.q[2],
+            self.limits.position_min[2],
+        );
+        tel.reduction = Some(self.state.reduction.telemetry());
+        match cmd {
+            ReductionCommand::Withdraw { speed_m_s } => {
+                Some(-(speed_m_s / inp.vmax[2]).clamp(0.0, 1.0))
             }
-        } else {
-            None
-        };
+            ReductionCommand::Follow => None,
+        }
+    }
 
-        // 4-5. Insertion bound and the law (see `crate::laws` and `crate::mpc`).
-        let faulted = motors.faults.iter().any(|f| f.any()) || !q_ok;
-        let method = self.params.method;
-        let shared = self.params.insertion_mode == InsertionMode::SharedPolicy;
-        // q3dot_max as a fraction of the drive's limit: the MPC's bound in every mode (0 while
-        // the loop reduction withdraws: the law then steers only).
-        let u3_cap = if withdraw_u3.is_some() {
+    /// Stages 4-5: the insertion bound q3dot_max (0 while the loop reduction withdraws: the
+    /// law then steers only) and the law: [`Navigator::blind_law`] for `blind`,
+    /// [`Navigator::servo_law`] with a usable image error, else a stop (no lumen, a motor
+    /// fault or a non-finite reading).
+    fn law(
+        &mut self,
+        net: &mut ImageJacobianNet,
+        l: &LawInputs<'_>,
+        tel: &mut Telemetry,
+    ) -> [f64; 3] {
+        // q3dot_max as a fraction of the drive's limit: the MPC's bound in every mode.
+        let u3_cap = if l.withdrawing {
             0.0
         } else {
-            (self.params.insertion.max_speed_m_s / vmax[2]).clamp(0.0, 1.0)
+            (self.params.insertion.max_speed_m_s / l.inp.vmax[2]).clamp(0.0, 1.0)
         };
-        let mut u = [0.0; 3];
-        match e_n {
-            _ if method == ControlMethod::Blind && !faulted => {
-                tel.insertion_scale = 1.0;
-                u = laws::blind(q, vmax, self.params.blind_straighten_gain, u3_cap);
-                tel.law = Law::Blind;
-                self.state.warm.clear();
+        match l.feat.e_n {
+            _ if self.params.method == ControlMethod::Blind && !l.faulted => {
+                self.blind_law(l.inp, u3_cap, tel)
             }
-            Some(en) if !lost && !faulted && en.iter().all(|v| v.is_finite()) => {
-                let sigma_low = smin < self.params.explore_sigma;
-                let sigma_ok = !sigma_low;
-                let exploring = method.is_adaptive()
-                    && match self.params.explore_stop {
-                        ExploreStop::Sigma => {
-                            self.state.explore.active = !sigma_ok;
-                            !sigma_ok
-                        }
-                        ExploreStop::Converged => {
-                            let x = self.state.explore.update(
-                                net,
-                                [q[0], q[1]],
-                                stamp.t_ns,
-                                sigma_ok,
-                                &self.params,
-                            );
-                            tel.explore_change = self.state.explore.last_change.filter(|_| x);
-                            x
-                        }
-                    };
-                let mut scale = insertion_scale(&self.params.insertion, en[0].hypot(en[1]));
-                if exploring && self.params.insertion.require_jacobian {
-                    scale = 0.0;
-                }
-                // The shared policy's speed (normalised): the speed of `centroid`, and of every
-                // method in the `shared-policy` mode.
-                let u3_policy = scale * u3_cap;
-                // The MPC's bound and progress reference.
-                let (u3_max, u3_ref) =
-                    match (shared, exploring && self.params.insertion.require_jacobian) {
-                        (true, _) => (u3_policy, u3_policy),
-                        (false, true) => (0.0, 0.0),
-                        (false, false) => (u3_cap, u3_cap),
-                    };
-                tel.insertion_scale = if shared || method == ControlMethod::Centroid {
-                    scale
-                } else if u3_cap > 0.0 {
-                    u3_max / u3_cap
-                } else {
-                    0.0
+            Some(en) if !l.feat.lost && !l.faulted && en.iter().all(|v| v.is_finite()) => {
+                let servo = ServoInputs {
+                    e_n: en,
+                    jn: l.jn,
+                    sigma_min: l.sigma_min,
+                    u3_cap,
                 };
-                let u_vl = if shared {
-                    let v = adaptive::velocity_law_with_insertion(
-                        &jn,
-                        en,
-                        self.params.mu_c,
-                        u3_policy,
-                        self.params.pinv_sigma_min,
-                    );
-                    [
-                        v[0].clamp(-1.0, 1.0),
-                        v[1].clamp(-1.0, 1.0),
-                        v[2].clamp(0.0, 1.0),
-                    ]
-                } else {
-                    laws::velocity_law(
-                        &jn,
-                        en,
-                        self.params.mu_c,
-                        u3_max,
-                        self.params.pinv_sigma_min,
-                    )
-                };
-                if method == ControlMethod::Centroid {
-                    u = laws::centroid(
-                        en,
-                        self.params.centroid_jacobian,
-                        self.params.centroid_gain,
-                        u3_policy,
-                        self.params.pinv_sigma_min,
-                    );
-                    tel.law = Law::Centroid;
-                    self.state.warm.clear();
-                } else if exploring {
-                    let t = stamp.t_ns as f64 * 1e-9;
-                    let ph = std::f64::consts::TAU * t / self.params.explore_period_s;
-                    let a = self.params.explore_amplitude;
-                    let u3 = if self.params.insertion.require_jacobian {
-                        0.0
-                    } else {
-                        u_vl[2]
-                    };
-                    u = [u_vl[0] + a * ph.sin(), u_vl[1] + a * (1.5 * ph).cos(), u3];
-                    tel.law = Law::Explore;
-                    self.state.warm.clear();
-                } else if method.is_mpc() {
-                    let mut mp = self.params.mpc();
-                    if method == ControlMethod::VisualMpc {
-                        mp.lambda_scale = 0.0;
-                    }
-                    let s_a = self.state.shape.as_ref().map(|s| s.profile.active_vec());
-                    let shape_term = match (&self.state.shape, &s_a) {
-                        (Some(sp), Some(sa)) => Some(ShapeTerm {
-                            net: &sp.net,
-                            energy: sp.model(),
-                            s_a: sa,
-                        }),
-                        _ => None,
-                    };
-                    let u_prev = [0, 1, 2].map(|a| self.state.last_command[a] / vmax[a]);
-                    let problem = MpcProblem {
-                        dt_s: dt_pred,
-                        e_n: en,
-                        q,
-                        vmax,
-                        qmin: self.limits.position_min,
-                        qmax: self.limits.position_max,
-                        u3_max,
-                        u3_ref,
-                        u_prev,
-                        image: &*net,
-                        shape: shape_term,
-                    };
-                    let warm = if self.state.warm.is_empty() {
-                        None
-                    } else {
-                        Some(self.state.warm.as_slice())
-                    };
-                    let t0 = self.stopwatch.as_ref().map(|c| c());
-                    let res = mpc::solve_with(&mut self.mpc_ws, &problem, &mp, warm, u_vl);
-                    tel.solve_time_s = self.stopwatch.as_ref().zip(t0).map(|(c, t0)| c() - t0);
-                    match res {
-                        Ok(sol)
-                            if sol
-                                .u
-                                .first()
-                                .is_some_and(|u0| u0.iter().all(|v| v.is_finite())) =>
-                        {
-                            u = sol.u[0];
-                            tel.mpc_cost = Some(sol.cost);
-                            tel.mpc_image_cost = Some(sol.image_cost);
-                            tel.mpc_energy_cost = Some(sol.energy_cost);
-                            tel.mpc_iterations = sol.iterations;
-                            tel.mpc_qps = sol.qps as u32;
-                            if !sol.predicted_energy_j.is_empty() {
-                                tel.energy_flow_predicted_j = Some(sol.energy_flow_j());
-                                self.state.predicted_energy_next_j =
-                                    sol.predicted_energy_j.get(1).copied();
-                            }
-                            self.state.warm = sol.u[1..].to_vec();
-                            tel.law = Law::Mpc;
-                        }
-                        Ok(_) => {
-                            u = u_vl;
-                            tel.fallback = Some("mpc: non-finite solution".into());
-                            tel.law = Law::Fallback;
-                            self.state.warm.clear();
-                        }
-                        Err(err) => {
-                            u = u_vl;
-                            tel.fallback = Some(err.to_string());
-                            tel.law = Law::Fallback;
-                            self.state.warm.clear();
-                        }
-                    }
-                } else {
-                    u = u_vl;
-                    tel.law = Law::VelocityLaw;
-                }
+                self.servo_law(net, l.inp, &servo, tel)
             }
             _ => {
                 tel.law = Law::Stop;
                 self.state.warm.clear();
+                [0.0; 3]
             }
         }
-        // The loop reduction's withdrawal replaces the law's insertion (not a stop's zero).
-        let withdrawing = match withdraw_u3 {
-            Some(u3) if tel.law != Law::Stop => {
-                u[2] = u3;
-                true
-            }
-            _ => false,
-        };
+    }
 
-        // 6. Limits: speed, position over the next period, qdot_3 >= 0 (but while the loop
-        // reduction withdraws), finite.
+    /// The `blind` law ([`laws::blind`]): insertion at q3dot_max, q1, q2 pulled to 0. It needs
+    /// no image feature.
+    fn blind_law(&mut self, inp: &StepInputs, u3_cap: f64, tel: &mut Telemetry) -> [f64; 3] {
+        tel.insertion_scale = 1.0;
+        tel.law = Law::Blind;
+        self.state.warm.clear();
+        laws::blind(inp.q, inp.vmax, self.params.blind_straighten_gain, u3_cap)
+    }
+
+    /// Stage 5 with a usable image error: the law of the method. All start from the adaptive
+    /// velocity law u_vl = -mu_c J_n^+ e_n (section II.C); while the learned deflection
+    /// Jacobian is being explored ([`Navigator::exploring`]) the dither replaces the law
+    /// ([`Navigator::explore_dither`]); `centroid` is [`laws::centroid`]; the MPCs are
+    /// [`Navigator::mpc_law`] (eq. visOpti, and with the shape eqs. fbgCons1-3).
+    fn servo_law(
+        &mut self,
+        net: &mut ImageJacobianNet,
+        inp: &StepInputs,
+        servo: &ServoInputs<'_>,
+        tel: &mut Telemetry,
+    ) -> [f64; 3] {
+        let method = self.params.method;
+        let exploring = method.is_adaptive() && self.exploring(net, inp, servo.sigma_min, tel);
+        let bound = InsertionBound::new(&self.params, servo.e_n, exploring, servo.u3_cap);
+        tel.insertion_scale = bound.telemetry_scale(method);
+        let u_vl = bound.velocity_law(&self.params, servo.jn, servo.e_n);
+        if method == ControlMethod::Centroid {
+            tel.law = Law::Centroid;
+            self.state.warm.clear();
+            laws::centroid(
+                servo.e_n,
+                self.params.centroid_jacobian,
+                self.params.centroid_gain,
+                bound.u3_policy,
+                self.params.pinv_sigma_min,
+            )
+        } else if exploring {
+            tel.law = Law::Explore;
+            self.state.warm.clear();
+            self.explore_dither(inp.stamp, u_vl)
+        } else if method.is_mpc() {
+            self.mpc_law(net, inp, servo.e_n, &bound, u_vl, tel)
+        } else {
+            tel.law = Law::VelocityLaw;
+            u_vl
+        }
+    }
+
+    /// Whether the adaptive laws explore this step: with the `sigma` rule while
+    /// sigma_min(J') < `explore_sigma` (J' the learned deflection block), with the `converged`
+    /// rule until the pattern-averaged estimate has also settled ([`ExploreState`]).
+    fn exploring(
+        &mut self,
+        net: &mut ImageJacobianNet,
+        inp: &StepInputs,
+        sigma_min: f64,
+        tel: &mut Telemetry,
+    ) -> bool {
+        let sigma_low = sigma_min < self.params.explore_sigma;
+        let sigma_ok = !sigma_low;
+        match self.params.explore_stop {
+            ExploreStop::Sigma => {
+                self.state.explore.active = !sigma_ok;
+                !sigma_ok
+            }
+            ExploreStop::Converged => {
+                let q = [inp.q[0], inp.q[1]];
+                let x = self
+                    .state
+                    .explore
+                    .update(net, q, inp.stamp.t_ns, sigma_ok, &self.params);
+                tel.explore_change = self.state.explore.last_change.filter(|_| x);
+                x
+            }
+        }
+    }
+
+    /// The exploration dither (ours; the paper starts from zero weights without saying how
+    /// the Jacobian becomes usable): u = u_vl + a [sin(2 pi t / T), cos(3 pi t / T), 0], with
+    /// a = `explore_amplitude` and T = `explore_period_s`; no insertion while
+    /// `insertion.require_jacobian`.
+    fn explore_dither(&self, stamp: Stamp, u_vl: [f64; 3]) -> [f64; 3] {
+        let t = stamp.t_ns as f64 * 1e-9;
+        let ph = std::f64::consts::TAU * t / self.params.explore_period_s;
+        let a = self.params.explore_amplitude;
+        let u3 = if self.params.insertion.require_jacobian {
+            0.0
+        } else {
+            u_vl[2]
+        };
+        [u_vl[0] + a * ph.sin(), u_vl[1] + a * (1.5 * ph).cos(), u3]
+    }
+
+    /// The MPCs ([`mpc::solve_with`]): eq. visOpti
+    /// argmin sum_k eta_k ||y(t+k+1) - y_d||^2 s.t. eq. visCons1
+    /// y(t+k+1) = y(t+k) + J^(q(t+k)) qdot(t+k) dt and 0 <= q3dot <= q3dot_max; for `planning`
+    /// with a shape, plus sum_k lambda_k ||E(t+k+1) - E(t+k)||^2 s.t. eqs. fbgCons1-3
+    /// (`visual-mpc` sets lambda_k = 0). Warm-started from the previous solution shifted by one
+    /// stage; a failure falls back to the velocity law u_vl ([`Law::Fallback`]).
+    fn mpc_law(
+        &mut self,
+        net: &ImageJacobianNet,
+        inp: &StepInputs,
+        e_n: [f64; 2],
+        bound: &InsertionBound,
+        u_vl: [f64; 3],
+        tel: &mut Telemetry,
+    ) -> [f64; 3] {
+        let vmax = inp.vmax;
+        let mut mp = self.params.mpc();
+        if self.params.method == ControlMethod::VisualMpc {
+            mp.lambda_scale = 0.0;
+        }
+        let s_a = self.state.shape.as_ref().map(|s| s.profile.active_vec());
+        let shape_term = match (&self.state.shape, &s_a) {
+            (Some(sp), Some(sa)) => Some(ShapeTerm {
+                net: &sp.net,
+                energy: sp.model(),
+                s_a: sa,
+            }),
+            _ => None,
+        };
+        let u_prev = [0, 1, 2].map(|a| self.state.last_command[a] / vmax[a]);
+        let problem = MpcProblem {
+            dt_s: inp.dt_pred,
+            e_n,
+            q: inp.q,
+            vmax,
+            qmin: self.limits.position_min,
+            qmax: self.limits.position_max,
+            u3_max: bound.u3_max,
+            u3_ref: bound.u3_ref,
+            u_prev,
+            image: net,
+            shape: shape_term,
+        };
+        let warm = if self.state.warm.is_empty() {
+            None
+        } else {
+            Some(self.state.warm.as_slice())
+        };
+        let t0 = self.stopwatch.as_ref().map(|c| c());
+        let res = mpc::solve_with(&mut self.mpc_ws, &problem, &mp, warm, u_vl);
+        tel.solve_time_s = self.stopwatch.as_ref().zip(t0).map(|(c, t0)| c() - t0);
+        self.accept_mpc(res, u_vl, tel)
+    }
+
+    /// The MPC's first input u_0 when the solve succeeded with a finite one (its telemetry, the
+    /// predicted E(t+1) and the shifted warm start kept), else the velocity law u_vl.
+    fn accept_mpc(
+        &mut self,
+        res: Result<mpc::MpcSolution, mpc::MpcError>,
+        u_vl: [f64; 3],
+        tel: &mut Telemetry,
+    ) -> [f64; 3] {
+        let reason = match res {
+            Ok(sol)
+                if sol
+                    .u
+                    .first()
+                    .is_some_and(|u0| u0.iter().all(|v| v.is_finite())) =>
+            {
+                tel.mpc_cost = Some(sol.cost);
+                tel.mpc_image_cost = Some(sol.image_cost);
+                tel.mpc_energy_cost = Some(sol.energy_cost);
+                tel.mpc_iterations = sol.iterations;
+                tel.mpc_qps = sol.qps as u32;
+                if !sol.predicted_energy_j.is_empty() {
+                    tel.energy_flow_predicted_j = Some(sol.energy_flow_j());
+                    self.state.predicted_energy_next_j = sol.predicted_energy_j.get(1).copied();
+                }
+                self.state.warm = sol.u[1..].to_vec();
+                tel.law = Law::Mpc;
+                return sol.u[0];
+            }
+            Ok(_) => "mpc: non-finite solution".to_string(),
+            Err(err) => err.to_string(),
+        };
+        tel.fallback = Some(reason);
+        tel.law = Law::Fallback;
+        self.state.warm.clear();
+        u_vl
+    }
+
+    /// Stage 6, the motor limits: qdot = u qdot_max, clamped to the speed limits and to the
+    /// position range over the next period ([`MotorLimits::clamp`]), qdot_3 >= 0 (but while
+    /// the loop reduction withdraws), and finite (a non-finite command stops the motors).
+    fn limit_command(
+        &self,
+        inp: &StepInputs,
+        u: [f64; 3],
+        withdrawing: bool,
+        tel: &mut Telemetry,
+    ) -> [f64; 3] {
+        let vmax = inp.vmax;
         let u3 = u[2] * vmax[2];
         let mut qdot = [
             u[0] * vmax[0],
@@ -971,9 +1127,9 @@ impl Navigator {
             qdot = [0.0; 3];
             tel.law = Law::Stop;
         }
-        let pos = if q_ok { q } else { [0.0; 3] };
-        let mut clamped = if q_ok {
-            self.limits.clamp(&pos, qdot, dt_pred)
+        let pos = if inp.q_ok { inp.q } else { [0.0; 3] };
+        let mut clamped = if inp.q_ok {
+            self.limits.clamp(&pos, qdot, inp.dt_pred)
         } else {
             [0.0; 3]
         };
@@ -986,19 +1142,7 @@ impl Navigator {
             }
         }
         tel.clamped = clamped != qdot;
-        self.state.last_command = clamped;
-        self.state.last_stamp = Some(stamp);
-        self.state.steps += 1;
-        Step {
-            command: MotorCommand {
-                stamp,
-                velocity: clamped,
-            },
-            telemetry: tel,
-            roi: None,
-            depth: None,
-            shape: None,
-        }
+        clamped
     }
 
     /// The name of the image source the feature comes from: `darkness` for `centroid` (the
@@ -1023,6 +1167,164 @@ fn insertion_scale(p: &crate::params::InsertionPolicy, e_norm: f64) -> f64 {
         return 0.0;
     }
     ((p.stop_error - e_norm) / (p.stop_error - p.centred_error)).clamp(0.0, 1.0)
+}
+
+/// What every stage of a step reads: its time, the motor reading and the prediction period.
+#[derive(Debug, Clone, Copy)]
+struct StepInputs {
+    /// The step's time.
+    stamp: Stamp,
+    /// Motor position q = [q1, q2, q3].
+    q: [f64; 3],
+    /// Whether q and qdot are finite.
+    q_ok: bool,
+    /// qdot_max per axis (the normalisation of u = qdot / qdot_max).
+    vmax: [f64; 3],
+    /// dt of the prediction (the measured period, clamped), in s.
+    dt_pred: f64,
+}
+
+/// Stage 1's result: the image error (section II.B) and what the later stages need of it.
+#[derive(Debug, Clone, Copy)]
+struct FeatureError {
+    /// A camera frame arrived this step.
+    new_frame: bool,
+    /// W / 2 (at least 1), the normalisation of e_n, in pixels.
+    half: f64,
+    /// y_d in pixels.
+    y_d: [f64; 2],
+    /// No usable feature (none yet, lost frames, or no image size).
+    lost: bool,
+    /// e_n = (y - y_d) / (W / 2), if there is a feature.
+    e_n: Option<[f64; 2]>,
+}
+
+/// What stages 4-5 read of the earlier stages.
+struct LawInputs<'a> {
+    /// The step's inputs.
+    inp: &'a StepInputs,
+    /// A motor fault or a non-finite motor reading.
+    faulted: bool,
+    /// Stage 1's image error.
+    feat: &'a FeatureError,
+    /// The learned image Jacobian J_n(q) (eq. visJnn).
+    jn: &'a Matrix2x3<f64>,
+    /// sigma_min of its deflection block J'.
+    sigma_min: f64,
+    /// The loop reduction withdraws this step.
+    withdrawing: bool,
+}
+
+/// What the servo laws read of stages 1-4.
+struct ServoInputs<'a> {
+    /// e_n, finite.
+    e_n: [f64; 2],
+    /// The learned image Jacobian J_n(q) (eq. visJnn).
+    jn: &'a Matrix2x3<f64>,
+    /// sigma_min of its deflection block J'.
+    sigma_min: f64,
+    /// q3dot_max / the drive's limit, in [0, 1] (0 while the loop reduction withdraws).
+    u3_cap: f64,
+}
+
+/// Stage 4, the insertion bound (normalised by the drive's limit). In the `optimised` mode
+/// (the paper's) the MPC decides q3dot in [0, q3dot_max] (eq. visOpti's q3dot >= 0) with its
+/// progress reference at q3dot_max; in the `shared-policy` mode every method inserts at the
+/// policy's g(|e_n|) q3dot_max. While exploring with `require_jacobian`, nothing inserts.
+#[derive(Debug, Clone, Copy)]
+struct InsertionBound {
+    /// The `shared-policy` mode.
+    shared: bool,
+    /// g(|e_n|) of the insertion policy (0 while exploring with `require_jacobian`).
+    scale: f64,
+    /// q3dot_max / the drive's limit.
+    u3_cap: f64,
+    /// The shared policy's speed g(|e_n|) u3_cap (`centroid`'s, and every method's in the
+    /// `shared-policy` mode).
+    u3_policy: f64,
+    /// The MPC's (and the velocity law's) bound on u3.
+    u3_max: f64,
+    /// The MPC's progress reference.
+    u3_ref: f64,
+}
+
+impl InsertionBound {
+    fn new(p: &NavigatorParams, e_n: [f64; 2], exploring: bool, u3_cap: f64) -> Self {
+        let hold = exploring && p.insertion.require_jacobian;
+        let mut scale = insertion_scale(&p.insertion, e_n[0].hypot(e_n[1]));
+        if hold {
+            scale = 0.0;
+        }
+        let shared = p.insertion_mode == InsertionMode::SharedPolicy;
+        let u3_policy = scale * u3_cap;
+        let (u3_max, u3_ref) = match (shared, hold) {
+            (true, _) => (u3_policy, u3_policy),
+            (false, true) => (0.0, 0.0),
+            (false, false) => (u3_cap, u3_cap),
+        };
+        Self {
+            shared,
+            scale,
+            u3_cap,
+            u3_policy,
+            u3_max,
+            u3_ref,
+        }
+    }
+
+    /// The insertion scale reported in the telemetry: the policy's g for `centroid` and in
+    /// the `shared-policy` mode, else u3_max / u3_cap.
+    fn telemetry_scale(&self, method: ControlMethod) -> f64 {
+        if self.shared || method == ControlMethod::Centroid {
+            self.scale
+        } else if self.u3_cap > 0.0 {
+            self.u3_max / self.u3_cap
+        } else {
+            0.0
+        }
+    }
+
+    /// The adaptive velocity law (section II.C) u = -mu_c J_n^+ e_n, bounded: in the
+    /// `optimised` mode [`laws::velocity_law`] (0 <= u3 <= u3_max), in the `shared-policy`
+    /// mode the deflection solving J' u' = -mu_c e_n - J_3 u3 at the policy's u3
+    /// ([`adaptive::velocity_law_with_insertion`]).
+    fn velocity_law(&self, p: &NavigatorParams, jn: &Matrix2x3<f64>, e_n: [f64; 2]) -> [f64; 3] {
+        if self.shared {
+            let v = adaptive::velocity_law_with_insertion(
+                jn,
+                e_n,
+                p.mu_c,
+                self.u3_policy,
+                p.pinv_sigma_min,
+            );
+            [
+                v[0].clamp(-1.0, 1.0),
+                v[1].clamp(-1.0, 1.0),
+                v[2].clamp(0.0, 1.0),
+            ]
+        } else {
+            laws::velocity_law(jn, e_n, p.mu_c, self.u3_max, p.pinv_sigma_min)
+        }
+    }
+}
+
+/// J^(q) of eq. visJnn at the step's q (normalised, [`ImageJacobianNet::jacobian`]) and
+/// sigma_min of its deflection block J' (the columns of q1, q2), into the telemetry.
+fn jacobian_telemetry(
+    net: &ImageJacobianNet,
+    q: [f64; 3],
+    tel: &mut Telemetry,
+) -> (Matrix2x3<f64>, f64) {
+    let jn = net.jacobian([q[0], q[1]]);
+    let jd = Matrix2x3::new(jn[(0, 0)], jn[(0, 1)], 0.0, jn[(1, 0)], jn[(1, 1)], 0.0);
+    let smin = adaptive::sigma_min(&jd);
+    tel.jacobian_n = [
+        [jn[(0, 0)], jn[(0, 1)], jn[(0, 2)]],
+        [jn[(1, 0)], jn[(1, 1)], jn[(1, 2)]],
+    ];
+    tel.jacobian_sigma_min = smin;
+    tel.weight_norm = net.weight_norm();
+    (jn, smin)
 }
 
 #[cfg(test)]
