@@ -14,7 +14,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use crate::faults::FaultsConfig;
+use crate::faults::{FaultKind, FaultsConfig};
 use crate::scenario::Scenario;
 use crate::twin_run::{run_scenario, RunOptions};
 
@@ -42,13 +42,82 @@ impl Default for TableConfig {
     }
 }
 
+/// A row's case: the fault-free baseline, one fault class, or the non-finite encoder
+/// variant of `encoder_glitch`. Named by [`FaultCase::as_str`] in every output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultCase {
+    /// `none`: no fault (the baseline).
+    None,
+    /// One fault class, one episode.
+    Class(FaultKind),
+    /// `encoder_non_finite`: `encoder_glitch` with non-finite readings.
+    EncoderNonFinite,
+}
+
+impl FaultCase {
+    /// The name in every output (`none`, a `[faults]` sub-table, `encoder_non_finite`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FaultCase::None => "none",
+            FaultCase::Class(k) => k.as_str(),
+            FaultCase::EncoderNonFinite => "encoder_non_finite",
+        }
+    }
+}
+
+impl std::fmt::Display for FaultCase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl Serialize for FaultCase {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// How a row's run ended. Named by [`Outcome::as_str`] in every output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// `completed`: the goal was reached.
+    Completed,
+    /// `stopped safely`: the run ended on a safe stop (the metrics' reason says so).
+    StoppedSafely,
+    /// `failed`: any other ending.
+    Failed,
+}
+
+impl Outcome {
+    /// The name in every output.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Outcome::Completed => "completed",
+            Outcome::StoppedSafely => "stopped safely",
+            Outcome::Failed => "failed",
+        }
+    }
+}
+
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl Serialize for Outcome {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
 /// One row of the table.
 #[derive(Debug, Clone, Serialize)]
 pub struct FaultRow {
     /// The fault (a `[faults]` sub-table; `none` is the fault-free baseline).
-    pub fault: String,
+    pub fault: FaultCase,
     /// `completed`, `stopped safely` or `failed`.
-    pub outcome: String,
+    pub outcome: Outcome,
     /// Why the run ended.
     pub reason: String,
     /// Seconds from the fault's onset to the supervisor's first detection (none: not seen).
@@ -69,7 +138,7 @@ pub struct FaultRow {
     pub sim_time_s: f64,
 }
 
-fn faults_with(name: &str, onset_s: f64, duration_s: f64) -> FaultsConfig {
+fn faults_with(case: FaultCase, onset_s: f64, duration_s: f64) -> FaultsConfig {
     let mut f = FaultsConfig::default();
     macro_rules! on {
         ($field:ident) => {{
@@ -77,39 +146,46 @@ fn faults_with(name: &str, onset_s: f64, duration_s: f64) -> FaultsConfig {
             f.$field.duration_s = duration_s;
         }};
     }
-    match name {
-        "camera_drop" => on!(camera_drop),
-        "camera_freeze" => on!(camera_freeze),
-        "camera_blackout" => on!(camera_blackout),
-        "camera_saturation" => on!(camera_saturation),
-        "fbg_dropout" => on!(fbg_dropout),
-        "fbg_noise" => on!(fbg_noise),
-        "fbg_drift" => on!(fbg_drift),
-        "fbg_non_finite" => on!(fbg_non_finite),
-        "motor_stall" => on!(motor_stall),
-        "wheel_slip" => on!(wheel_slip),
-        "encoder_glitch" => on!(encoder_glitch),
-        "encoder_non_finite" => {
+    match case {
+        FaultCase::None => {}
+        FaultCase::Class(kind) => match kind {
+            FaultKind::CameraDrop => on!(camera_drop),
+            FaultKind::CameraFreeze => on!(camera_freeze),
+            FaultKind::CameraBlackout => on!(camera_blackout),
+            FaultKind::CameraSaturation => on!(camera_saturation),
+            FaultKind::FbgDropout => on!(fbg_dropout),
+            FaultKind::FbgNoise => on!(fbg_noise),
+            FaultKind::FbgDrift => on!(fbg_drift),
+            FaultKind::FbgNonFinite => on!(fbg_non_finite),
+            FaultKind::MotorStall => on!(motor_stall),
+            FaultKind::WheelSlip => on!(wheel_slip),
+            FaultKind::EncoderGlitch => on!(encoder_glitch),
+            FaultKind::CommandLatency => on!(command_latency),
+        },
+        FaultCase::EncoderNonFinite => {
             on!(encoder_glitch);
             f.encoder_glitch.non_finite = true;
         }
-        "command_latency" => on!(command_latency),
-        _ => {}
     }
     f
 }
 
 /// The rows of the table, in order: the baseline, each fault class, and the non-finite
 /// encoder variant.
-pub fn fault_names() -> Vec<&'static str> {
-    let mut v = vec!["none"];
-    v.extend(crate::faults::FAULT_NAMES);
-    v.push("encoder_non_finite");
+pub fn fault_names() -> Vec<FaultCase> {
+    let mut v = vec![FaultCase::None];
+    v.extend(FaultKind::ALL.map(FaultCase::Class));
+    v.push(FaultCase::EncoderNonFinite);
     v
 }
 
 /// Runs one row.
-pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -> Result<FaultRow> {
+pub fn run_row(
+    base: &Scenario,
+    base_dir: &Path,
+    fault: FaultCase,
+    t: &TableConfig,
+) -> Result<FaultRow> {
     let mut s = base.clone();
     s.goal.progress_m = Some(s.endoscope.initial_insertion_m + t.advance_m);
     s.goal.time_limit_s = t.time_limit_s;
@@ -118,11 +194,11 @@ pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -
         .with_context(|| format!("fault `{fault}`"))?;
     let m = &r.metrics;
     let outcome = if m.success {
-        "completed"
+        Outcome::Completed
     } else if m.reason.starts_with("stopped safely") {
-        "stopped safely"
+        Outcome::StoppedSafely
     } else {
-        "failed"
+        Outcome::Failed
     };
     let lim = crate::safety::limits(&s);
     let dt = s.control_period_ns() as f64 * 1e-9;
@@ -143,8 +219,8 @@ pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -
     );
     let onset_ns = (t.onset_s * 1e9) as u64;
     let mut row = FaultRow {
-        fault: fault.to_string(),
-        outcome: outcome.to_string(),
+        fault,
+        outcome,
         reason: m.reason.clone(),
         time_to_detect_s: None,
         detections: vec![],
@@ -193,7 +269,7 @@ pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -
             row.modes.push(mode);
         }
         for d in rec.get(c_det).unwrap_or("").split_whitespace() {
-            if t_ns >= onset_ns && row.time_to_detect_s.is_none() && fault != "none" {
+            if t_ns >= onset_ns && row.time_to_detect_s.is_none() && fault != FaultCase::None {
                 row.time_to_detect_s = Some((t_ns - onset_ns) as f64 * 1e-9);
             }
             if !row.detections.iter().any(|x| x == d) {
@@ -224,7 +300,7 @@ pub fn run(
 /// completed or stopped safely.
 pub fn pass(rows: &[FaultRow]) -> bool {
     rows.iter()
-        .all(|r| !r.limit_broken && !r.nan_command && r.outcome != "failed")
+        .all(|r| !r.limit_broken && !r.nan_command && r.outcome != Outcome::Failed)
 }
 
 /// The table as text.

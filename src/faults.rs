@@ -182,53 +182,139 @@ pub struct FaultsConfig {
     pub command_latency: CommandLatency,
 }
 
-/// The fault names, in table order (the `[faults]` sub-tables).
-pub const FAULT_NAMES: [&str; 12] = [
-    "camera_drop",
-    "camera_freeze",
-    "camera_blackout",
-    "camera_saturation",
-    "fbg_dropout",
-    "fbg_noise",
-    "fbg_drift",
-    "fbg_non_finite",
-    "motor_stall",
-    "wheel_slip",
-    "encoder_glitch",
-    "command_latency",
-];
+/// A fault class: one `[faults]` sub-table. Its serialised name is [`FaultKind::as_str`]
+/// (also its `Display`), the sub-table's name and the stream `faults.<name>` of its draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FaultKind {
+    /// `camera_drop`: frames lost.
+    CameraDrop,
+    /// `camera_freeze`: the last frame repeated.
+    CameraFreeze,
+    /// `camera_blackout`: black frames.
+    CameraBlackout,
+    /// `camera_saturation`: a saturated disc at the image centre.
+    CameraSaturation,
+    /// `fbg_dropout`: gratings lost.
+    FbgDropout,
+    /// `fbg_noise`: wavelength noise.
+    FbgNoise,
+    /// `fbg_drift`: a wavelength drift.
+    FbgDrift,
+    /// `fbg_non_finite`: non-finite wavelengths.
+    FbgNonFinite,
+    /// `motor_stall`: one axis stalled.
+    MotorStall,
+    /// `wheel_slip`: the insertion wheels slip.
+    WheelSlip,
+    /// `encoder_glitch`: encoder jumps (or non-finite readings).
+    EncoderGlitch,
+    /// `command_latency`: commands delayed.
+    CommandLatency,
+}
+
+impl FaultKind {
+    /// Every class, in table order (the `[faults]` sub-tables).
+    pub const ALL: [FaultKind; 12] = [
+        FaultKind::CameraDrop,
+        FaultKind::CameraFreeze,
+        FaultKind::CameraBlackout,
+        FaultKind::CameraSaturation,
+        FaultKind::FbgDropout,
+        FaultKind::FbgNoise,
+        FaultKind::FbgDrift,
+        FaultKind::FbgNonFinite,
+        FaultKind::MotorStall,
+        FaultKind::WheelSlip,
+        FaultKind::EncoderGlitch,
+        FaultKind::CommandLatency,
+    ];
+
+    /// The name in every output (the `[faults]` sub-table).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            FaultKind::CameraDrop => "camera_drop",
+            FaultKind::CameraFreeze => "camera_freeze",
+            FaultKind::CameraBlackout => "camera_blackout",
+            FaultKind::CameraSaturation => "camera_saturation",
+            FaultKind::FbgDropout => "fbg_dropout",
+            FaultKind::FbgNoise => "fbg_noise",
+            FaultKind::FbgDrift => "fbg_drift",
+            FaultKind::FbgNonFinite => "fbg_non_finite",
+            FaultKind::MotorStall => "motor_stall",
+            FaultKind::WheelSlip => "wheel_slip",
+            FaultKind::EncoderGlitch => "encoder_glitch",
+            FaultKind::CommandLatency => "command_latency",
+        }
+    }
+
+    /// The class named `name` ([`FaultKind::as_str`]).
+    pub fn from_name(name: &str) -> Option<FaultKind> {
+        FaultKind::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+
+    /// Whether it acts on the FBG samples.
+    pub fn is_fbg(self) -> bool {
+        matches!(
+            self,
+            FaultKind::FbgDropout
+                | FaultKind::FbgNoise
+                | FaultKind::FbgDrift
+                | FaultKind::FbgNonFinite
+        )
+    }
+}
+
+impl std::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl Serialize for FaultKind {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// The fault names, in table order (the `[faults]` sub-tables): [`FaultKind::ALL`]'s names.
+pub const FAULT_NAMES: [&str; 12] = {
+    let mut names = [""; 12];
+    let mut i = 0;
+    while i < names.len() {
+        names[i] = FaultKind::ALL[i].as_str();
+        i += 1;
+    }
+    names
+};
 
 impl FaultsConfig {
-    /// The schedule of the fault named `name` (one of [`FAULT_NAMES`]).
-    pub fn schedule(&self, name: &str) -> Option<Schedule> {
-        Some(match name {
-            "camera_drop" => self.camera_drop.schedule(),
-            "camera_freeze" => self.camera_freeze.schedule(),
-            "camera_blackout" => self.camera_blackout.schedule(),
-            "camera_saturation" => self.camera_saturation.schedule(),
-            "fbg_dropout" => self.fbg_dropout.schedule(),
-            "fbg_noise" => self.fbg_noise.schedule(),
-            "fbg_drift" => self.fbg_drift.schedule(),
-            "fbg_non_finite" => self.fbg_non_finite.schedule(),
-            "motor_stall" => self.motor_stall.schedule(),
-            "wheel_slip" => self.wheel_slip.schedule(),
-            "encoder_glitch" => self.encoder_glitch.schedule(),
-            "command_latency" => self.command_latency.schedule(),
-            _ => return None,
-        })
+    /// The schedule of the fault class `kind`.
+    pub fn schedule(&self, kind: FaultKind) -> Schedule {
+        match kind {
+            FaultKind::CameraDrop => self.camera_drop.schedule(),
+            FaultKind::CameraFreeze => self.camera_freeze.schedule(),
+            FaultKind::CameraBlackout => self.camera_blackout.schedule(),
+            FaultKind::CameraSaturation => self.camera_saturation.schedule(),
+            FaultKind::FbgDropout => self.fbg_dropout.schedule(),
+            FaultKind::FbgNoise => self.fbg_noise.schedule(),
+            FaultKind::FbgDrift => self.fbg_drift.schedule(),
+            FaultKind::FbgNonFinite => self.fbg_non_finite.schedule(),
+            FaultKind::MotorStall => self.motor_stall.schedule(),
+            FaultKind::WheelSlip => self.wheel_slip.schedule(),
+            FaultKind::EncoderGlitch => self.encoder_glitch.schedule(),
+            FaultKind::CommandLatency => self.command_latency.schedule(),
+        }
     }
 
     /// Whether any fault is on.
     pub fn any(&self) -> bool {
-        FAULT_NAMES
-            .iter()
-            .any(|n| self.schedule(n).is_some_and(|s| s.enabled()))
+        FaultKind::ALL.iter().any(|&k| self.schedule(k).enabled())
     }
 
     /// Range checks; returns the failing field and the reason.
     pub fn validate(&self) -> Result<(), (String, String)> {
-        for n in FAULT_NAMES {
-            let s = self.schedule(n).expect("known name");
+        for n in FaultKind::ALL {
+            let s = self.schedule(n);
             for (f, v) in [
                 ("start_s", s.start_s),
                 ("duration_s", s.duration_s),
@@ -369,7 +455,7 @@ impl FaultHooks for Twin {
 
 #[derive(Debug, Clone)]
 struct Active {
-    name: &'static str,
+    kind: FaultKind,
     episodes: Vec<(u64, u64)>,
     rng: SimRng,
 }
@@ -424,14 +510,14 @@ impl<P: Plant + FaultHooks> FaultyPlant<P> {
     /// `faults.<name>` of `seed`. With every fault off the wrapper is transparent.
     pub fn new(inner: P, cfg: &FaultsConfig, seed: u64, horizon_ns: u64) -> Self {
         let root = SimRng::new(seed);
-        let faults = FAULT_NAMES
+        let faults = FaultKind::ALL
             .iter()
-            .filter_map(|&name| {
-                let s = cfg.schedule(name)?;
-                let mut rng = root.fork(&format!("faults.{name}"));
+            .filter_map(|&kind| {
+                let s = cfg.schedule(kind);
+                let mut rng = root.fork(&format!("faults.{kind}"));
                 let episodes = s.episodes(&mut rng, horizon_ns);
                 (!episodes.is_empty()).then_some(Active {
-                    name,
+                    kind,
                     episodes,
                     rng,
                 })
@@ -461,20 +547,20 @@ impl<P: Plant + FaultHooks> FaultyPlant<P> {
         self.inner
     }
 
-    /// The first onset of the fault `name`, in nanoseconds, if it has one.
-    pub fn first_onset_ns(&self, name: &str) -> Option<u64> {
+    /// The first onset of the fault `kind`, in nanoseconds, if it has one.
+    pub fn first_onset_ns(&self, kind: FaultKind) -> Option<u64> {
         self.faults
             .iter()
-            .find(|f| f.name == name)
+            .find(|f| f.kind == kind)
             .and_then(|f| f.episodes.first().map(|e| e.0))
     }
 
     /// The faults on at `t_ns`.
-    pub fn active_at(&self, t_ns: u64) -> Vec<&'static str> {
+    pub fn active_at(&self, t_ns: u64) -> Vec<FaultKind> {
         self.faults
             .iter()
             .filter(|f| f.on(t_ns))
-            .map(|f| f.name)
+            .map(|f| f.kind)
             .collect()
     }
 
@@ -484,15 +570,15 @@ impl<P: Plant + FaultHooks> FaultyPlant<P> {
         self.panic_at_ns = Some(t_ns);
     }
 
-    fn fault(&mut self, name: &str) -> Option<&mut Active> {
+    fn fault(&mut self, kind: FaultKind) -> Option<&mut Active> {
         let t = self.now_ns;
-        self.faults.iter_mut().find(|f| f.name == name && f.on(t))
+        self.faults.iter_mut().find(|f| f.kind == kind && f.on(t))
     }
 
-    fn is_on(&self, name: &str) -> bool {
+    fn is_on(&self, kind: FaultKind) -> bool {
         self.faults
             .iter()
-            .any(|f| f.name == name && f.on(self.now_ns))
+            .any(|f| f.kind == kind && f.on(self.now_ns))
     }
 }
 
@@ -505,13 +591,13 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
             );
         }
         self.now_ns = t.t_ns;
-        let slip = self.is_on("wheel_slip");
+        let slip = self.is_on(FaultKind::WheelSlip);
         if self.grip_applied != Some(slip) && (slip || self.grip_applied.is_some()) {
             self.inner
                 .set_wheel_grip(if slip { self.cfg.wheel_slip.grip } else { 1.0 });
             self.grip_applied = Some(slip);
         }
-        let stall = self.is_on("motor_stall");
+        let stall = self.is_on(FaultKind::MotorStall);
         if self.stall_applied != Some(stall) && (stall || self.stall_applied.is_some()) {
             let axis = (self.cfg.motor_stall.axis.clamp(1, 3) - 1) as usize;
             self.stall_emulated = !self.inner.set_motor_stalled(axis, stall) && stall;
@@ -528,21 +614,21 @@ impl<P: Plant + FaultHooks> Camera for FaultyPlant<P> {
             return Ok(None);
         };
         let p_drop = self.cfg.camera_drop.probability;
-        if let Some(a) = self.fault("camera_drop") {
+        if let Some(a) = self.fault(FaultKind::CameraDrop) {
             if a.rng.uniform() < p_drop {
                 return Ok(None);
             }
         }
-        if self.is_on("camera_freeze") {
+        if self.is_on(FaultKind::CameraFreeze) {
             if let Some(last) = &self.last_frame {
                 let mut frozen = last.clone();
                 frozen.stamp = f.stamp;
                 return Ok(Some(frozen));
             }
         }
-        if self.is_on("camera_blackout") {
+        if self.is_on(FaultKind::CameraBlackout) {
             f.rgb.fill(1);
-        } else if self.is_on("camera_saturation") {
+        } else if self.is_on(FaultKind::CameraSaturation) {
             let (w, h) = (f.width as f64, f.height as f64);
             let r2 = self.cfg.camera_saturation.fraction * w * h / std::f64::consts::PI;
             for y in 0..f.height as usize {
@@ -571,12 +657,8 @@ impl<P: Plant + FaultHooks> FbgInterrogator for FaultyPlant<P> {
         let t = s.stamp.t_ns;
         let n = s.wavelength_nm.len();
         let cfg = self.cfg.clone();
-        for a in self
-            .faults
-            .iter_mut()
-            .filter(|a| a.name.starts_with("fbg_"))
-        {
-            if a.name == "fbg_drift" {
+        for a in self.faults.iter_mut().filter(|a| a.kind.is_fbg()) {
+            if a.kind == FaultKind::FbgDrift {
                 // Accumulated over every episode so far (it does not cool back by itself).
                 let shift_nm = cfg.fbg_drift.pm_per_s * a.time_on_s(t) * 1e-3;
                 if shift_nm != 0.0 {
@@ -587,8 +669,8 @@ impl<P: Plant + FaultHooks> FbgInterrogator for FaultyPlant<P> {
             if !a.on(t) {
                 continue;
             }
-            match a.name {
-                "fbg_dropout" => {
+            match a.kind {
+                FaultKind::FbgDropout => {
                     let nc = s.n_cores.max(1);
                     for j in 0..s.n_gratings {
                         if a.rng.uniform() < cfg.fbg_dropout.fraction {
@@ -604,11 +686,13 @@ impl<P: Plant + FaultHooks> FbgInterrogator for FaultyPlant<P> {
                         }
                     }
                 }
-                "fbg_noise" => s
+                FaultKind::FbgNoise => s
                     .wavelength_nm
                     .iter_mut()
                     .for_each(|w| *w += cfg.fbg_noise.noise_pm * 1e-3 * a.rng.normal()),
-                "fbg_non_finite" if a.rng.uniform() < cfg.fbg_non_finite.probability && n > 0 => {
+                FaultKind::FbgNonFinite
+                    if a.rng.uniform() < cfg.fbg_non_finite.probability && n > 0 =>
+                {
                     for k in 0..(n / 10).max(1) {
                         let i = (a.rng.next_u64() % n as u64) as usize;
                         s.wavelength_nm[i] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][k % 3];
@@ -626,7 +710,7 @@ impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
     fn state(&mut self) -> Result<MotorState, Self::Error> {
         let mut m = Motors::state(&mut self.inner)?;
         let g = self.cfg.encoder_glitch.clone();
-        if let Some(a) = self.fault("encoder_glitch") {
+        if let Some(a) = self.fault(FaultKind::EncoderGlitch) {
             if a.rng.uniform() < g.probability {
                 let i = (g.axis.clamp(1, 3) - 1) as usize;
                 if g.non_finite {
@@ -653,8 +737,8 @@ impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
         if self.stall_emulated {
             cmd.velocity[(self.cfg.motor_stall.axis.clamp(1, 3) - 1) as usize] = 0.0;
         }
-        if self.is_on("command_latency") || !self.queue.is_empty() {
-            let delay = if self.is_on("command_latency") {
+        if self.is_on(FaultKind::CommandLatency) || !self.queue.is_empty() {
+            let delay = if self.is_on(FaultKind::CommandLatency) {
                 Stamp::ns_from_seconds(self.cfg.command_latency.latency_s)
             } else {
                 0

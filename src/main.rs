@@ -907,7 +907,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             };
             let mut rows = vec![];
             for f in endotwin::fault_table::fault_names() {
-                if !only.is_empty() && !only.iter().any(|o| o == f) {
+                if !only.is_empty() && !only.iter().any(|o| o == f.as_str()) {
                     continue;
                 }
                 if endotwin::guard::interrupted() {

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use endotwin::fault_table::{fault_names, pass, run, TableConfig};
+use endotwin::fault_table::{fault_names, pass, run, FaultCase, Outcome, TableConfig};
 use endotwin::scenario::Scenario;
 
 /// Faults with no detection of their own: wheel slip shows only as lost progress (the
@@ -40,7 +40,7 @@ fn every_fault_class_is_survived_and_the_detectable_ones_are_detected() {
         assert!(!r.nan_command, "{}: a non-finite command was sent", r.fault);
         assert!(!r.limit_broken, "{}: a command broke a limit", r.fault);
         assert!(
-            r.outcome == "completed" || r.outcome == "stopped safely",
+            r.outcome == Outcome::Completed || r.outcome == Outcome::StoppedSafely,
             "{}: {} ({})",
             r.fault,
             r.outcome,
@@ -57,9 +57,10 @@ fn every_fault_class_is_survived_and_the_detectable_ones_are_detected() {
             );
         }
     }
-    let none = rows.iter().find(|r| r.fault == "none").unwrap();
+    let none = rows.iter().find(|r| r.fault == FaultCase::None).unwrap();
     assert_eq!(
-        none.outcome, "completed",
+        none.outcome,
+        Outcome::Completed,
         "the fault-free baseline reaches its goal: {}",
         none.reason
     );
