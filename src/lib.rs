@@ -46,5 +46,6 @@ pub mod runner;
 pub mod safety;
 pub mod scenario;
 pub mod stats;
+pub mod trace;
 pub mod twin_run;
 pub mod validate_fbg;

@@ -174,8 +174,7 @@ pub fn build_with(
     Ok((twin, nav))
 }
 
-/// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
-pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m,tissue_force_total_n,wall_displacement_max_m,loops,turning_rad,reduction,reductions";
+pub use crate::trace::{TraceRow, TRACE_HEADER};
 
 /// The controller's telemetry columns of a trace row, shared by the twin's and the robot's
 /// traces: `roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,
@@ -204,8 +203,13 @@ fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
 }
 
-/// One trace row.
+/// One trace row (CSV, without its line end): [`trace_record`] written out.
 pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> String {
+    trace_record(r, truth).to_csv()
+}
+
+/// One step's [`TraceRow`]: the loop's record and the twin's truth.
+pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> TraceRow {
     let m = &r.frame.motors;
     let t = &r.step.telemetry;
     let tip = truth.camera.translation.vector;
@@ -214,48 +218,60 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
         .iter()
         .map(|c| c.normal_force_n)
         .fold(0.0, f64::max);
-    format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        r.frame.stamp.t_ns,
-        r.frame.stamp.seq,
-        m.position[0],
-        m.position[1],
-        m.position[2],
-        m.velocity[0],
-        m.velocity[1],
-        m.velocity[2],
-        r.sent.velocity[0],
-        r.sent.velocity[1],
-        r.sent.velocity[2],
-        r.supervised as u8,
-        t.law,
-        telemetry_columns(t),
-        tip[0],
-        tip[1],
-        tip[2],
-        truth.insertion_m,
-        truth.progress_m,
-        truth.bending_energy_j,
-        truth.torsion_energy_j,
-        fmax,
-        truth.max_penetration_m,
-        r.supervisor.mode.name(),
-        r.supervisor
+    let loop_params = endotwin_controller::loops::LoopParams::default();
+    TraceRow {
+        t_ns: r.frame.stamp.t_ns,
+        seq: r.frame.stamp.seq,
+        q1_rad: m.position[0],
+        q2_rad: m.position[1],
+        q3_m: m.position[2],
+        qd1_rad_s: m.velocity[0],
+        qd2_rad_s: m.velocity[1],
+        qd3_m_s: m.velocity[2],
+        cmd1_rad_s: r.sent.velocity[0],
+        cmd2_rad_s: r.sent.velocity[1],
+        cmd3_m_s: r.sent.velocity[2],
+        supervised: r.supervised,
+        law: t.law,
+        roi_found: t.roi_found,
+        y_u_px: t.y.map(|y| y[0]),
+        y_v_px: t.y.map(|y| y[1]),
+        e_u_px: t.e_px.map(|e| e[0]),
+        e_v_px: t.e_px.map(|e| e[1]),
+        insertion_scale: t.insertion_scale,
+        mpc_cost: t.mpc_cost,
+        mpc_iterations: t.mpc_iterations,
+        fallback: t.fallback.is_some(),
+        energy_fbg_j: t.energy_fbg_j,
+        energy_predicted_j: t.energy_predicted_j,
+        shape_flow_error: t.shape_flow_error,
+        tip_x_m: tip[0],
+        tip_y_m: tip[1],
+        tip_z_m: tip[2],
+        insertion_m: truth.insertion_m,
+        progress_m: truth.progress_m,
+        bending_j: truth.bending_energy_j,
+        torsion_j: truth.torsion_energy_j,
+        max_contact_n: fmax,
+        max_penetration_m: truth.max_penetration_m,
+        supervisor_mode: r.supervisor.mode.name(),
+        detections: r
+            .supervisor
             .detections
             .iter()
             .map(|d| d.name())
             .collect::<Vec<_>>()
             .join(" "),
-        truth.q[0],
-        truth.q[1],
-        truth.q[2],
-        opt(truth.tissue.as_ref().map(|t| t.total_normal_force_n)),
-        opt(truth.tissue.as_ref().map(|t| t.max_wall_displacement_m)),
-        endotwin_controller::loops::find_loops(&truth.joint_points_m, &endotwin_controller::loops::LoopParams::default()).len(),
-        endotwin_controller::loops::turning_angle_rad(&truth.joint_points_m),
-        t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
-        opt(t.reduction.map(|r| r.count as f64)),
-    )
+        true_q1_rad: truth.q[0],
+        true_q2_rad: truth.q[1],
+        true_q3_m: truth.q[2],
+        tissue_force_total_n: truth.tissue.as_ref().map(|t| t.total_normal_force_n),
+        wall_displacement_max_m: truth.tissue.as_ref().map(|t| t.max_wall_displacement_m),
+        loops: endotwin_controller::loops::find_loops(&truth.joint_points_m, &loop_params).len(),
+        turning_rad: endotwin_controller::loops::turning_angle_rad(&truth.joint_points_m),
+        reduction: t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
+        reductions: t.reduction.map(|r| r.count as f64),
+    }
 }
 
 /// Deep-region IoU of an estimated depth map against the truth (both through the ROI's
