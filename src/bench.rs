@@ -37,21 +37,21 @@ pub fn bench_physics(
     seconds_sim: f64,
 ) -> Result<(String, PhysicsBench)> {
     let s = scenario;
-    let phantom = Phantom::from_config(&s.phantom, base_dir).context("loading the phantom")?;
-    let limits = crate::twin_run::twin_config(s).limits;
+    let phantom = Phantom::from_config(&s.twin.phantom, base_dir).context("loading the phantom")?;
+    let limits = s.twin.motors.clone();
     // The body's own stream, as in the twin, so the rod starts as in a run with this seed.
     let mut rng = SimRng::new(s.seed).fork("body");
     let mut body = ScopeBody::new(
-        &s.endoscope,
-        &s.tendons,
-        &s.wheels,
-        &s.physics,
+        &s.twin.endoscope,
+        &s.twin.tendons,
+        &s.twin.wheels,
+        &s.twin.physics,
         &limits,
         &phantom,
         &mut rng,
     )
     .context("building the rod")?;
-    let dt_s = s.physics.dt_s;
+    let dt_s = s.twin.physics.dt_s;
     let steps = (seconds_sim / dt_s).round().max(1.0) as usize;
     let per_cmd = ((0.02 / dt_s).round() as usize).max(1);
     let (mut cmd, mut contacts, mut samples, mut step_time) =
@@ -70,11 +70,11 @@ pub fn bench_physics(
     let bench = PhysicsBench {
         real_time_factor: steps as f64 * dt_s / step_time.max(1e-12),
         step_ms: 1e3 * step_time / steps as f64,
-        links: s.endoscope.links as usize,
+        links: s.twin.endoscope.links as usize,
         dt_s,
         steps,
         seconds_sim,
-        solver_iterations: s.physics.solver_iterations,
+        solver_iterations: s.twin.physics.solver_iterations,
         joints: "impulse".into(),
         mean_contacts: contacts as f64 / samples.max(1) as f64,
         progress_m: body.truth().progress_m,
@@ -95,24 +95,33 @@ pub fn run(which: Which, scenario: &Scenario, base_dir: &Path) -> Result<Value> 
             Ok(v)
         }
         Which::Render => {
-            let phantom =
-                Phantom::from_config(&scenario.phantom, base_dir).context("loading the phantom")?;
+            let phantom = Phantom::from_config(&scenario.twin.phantom, base_dir)
+                .context("loading the phantom")?;
             let mut out = Vec::new();
             // The scenario's camera as configured and with level of detail toggled, and 256 x 256.
-            let lod = scenario.camera.level_of_detail;
+            let lod = scenario.twin.camera.level_of_detail;
             for (w, h, lod) in [
-                (scenario.camera.width, scenario.camera.height, lod),
-                (scenario.camera.width, scenario.camera.height, !lod),
+                (scenario.twin.camera.width, scenario.twin.camera.height, lod),
+                (
+                    scenario.twin.camera.width,
+                    scenario.twin.camera.height,
+                    !lod,
+                ),
                 (256, 256, lod),
             ] {
                 let cam = endotwin_sim::config::CameraConfig {
                     width: w,
                     height: h,
-                    ..scenario.camera.clone()
+                    ..scenario.twin.camera.clone()
                 };
-                let b =
-                    endotwin_sim::render::bench_render(&phantom, &cam, &scenario.lights, 200, lod)
-                        .context("rendering")?;
+                let b = endotwin_sim::render::bench_render(
+                    &phantom,
+                    &cam,
+                    &scenario.twin.lights,
+                    200,
+                    lod,
+                )
+                .context("rendering")?;
                 out.push(serde_json::to_value(b)?);
             }
             Ok(json!({ "phantom": phantom.name, "runs": out }))
@@ -130,11 +139,11 @@ pub fn run(which: Which, scenario: &Scenario, base_dir: &Path) -> Result<Value> 
                 "depth_source": r.metrics.depth_source,
                 "ort_threads": if s.depth.source == DepthSource::Vden { Some(s.depth.threads) } else { None },
                 "method": r.metrics.method,
-                "sim_seconds": r.metrics.steps as f64 / s.camera.fps,
+                "sim_seconds": r.metrics.steps as f64 / s.twin.camera.fps,
                 "wall_seconds": wall,
-                "real_time_factor": r.metrics.steps as f64 / s.camera.fps / wall,
-                "camera_fps": s.camera.fps,
-                "resolution": [s.camera.width, s.camera.height],
+                "real_time_factor": r.metrics.steps as f64 / s.twin.camera.fps / wall,
+                "camera_fps": s.twin.camera.fps,
+                "resolution": [s.twin.camera.width, s.twin.camera.height],
                 "profile": profile,
             }))
         }

@@ -19,7 +19,7 @@ use crate::metrics::{
     LoopMetrics, FTL_STEP_M, LOOP_EFFICIENCY_WINDOW_M as FTL_WINDOW_M, LOW_EFFICIENCY,
 };
 use crate::scenario::Scenario;
-use crate::twin_run::{elastic_model, twin_config};
+use crate::twin_run::elastic_model;
 
 /// Shaft insertion over which a low efficiency makes a loop, m (issue 17: 100 mm).
 pub const LOOP_MIN_INSERTION_M: f64 = 0.10;
@@ -157,7 +157,7 @@ pub fn run_one(
         "blind push: speed must be > 0 and travel and withdrawal >= 0 (got {speed_m_s} m/s, {travel_m} m, {withdraw_m} m)"
     );
     let mut twin =
-        endotwin_sim::twin::Twin::new(&twin_config(s), base_dir).context("building the twin")?;
+        endotwin_sim::twin::Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
     let mut sensor = FbgShapeSensor::new(
         twin.fbg_calibration().clone(),
         elastic_model(s),
@@ -201,7 +201,7 @@ pub fn run_one(
         stall_fbg_s: None,
         stall_ftl_true_s: None,
     };
-    let active_m = s.endoscope.active_length_m;
+    let active_m = s.twin.endoscope.active_length_m;
     let mut ftl_fbg = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M, active_m);
     let mut ftl_true = FollowTheLeader::new(FTL_WINDOW_M, FTL_STEP_M, active_m);
     let mut true_s: Vec<f64> = Vec::new();
@@ -376,9 +376,9 @@ pub fn run(
         let mut rng = endotwin_sim::rng::SimRng::new(si.seed).fork("blind");
         // Up to +-0.5 rad of roll and +-20 mm of initial insertion: the trials differ in how the
         // shaft meets the sigmoid.
-        si.endoscope.initial_roll_rad += rng.range(-0.5, 0.5);
-        si.endoscope.initial_insertion_m =
-            (si.endoscope.initial_insertion_m + rng.range(-0.02, 0.02)).max(0.05);
+        si.twin.endoscope.initial_roll_rad += rng.range(-0.5, 0.5);
+        si.twin.endoscope.initial_insertion_m =
+            (si.twin.endoscope.initial_insertion_m + rng.range(-0.02, 0.02)).max(0.05);
         out.push(run_one(
             &si, base_dir, travel_m, withdraw_m, speed_m_s, keep_trace,
         )?);

@@ -199,19 +199,19 @@ pub fn eval_task(
     est: &mut dyn DepthEstimator,
     opts: &EvalOptions,
 ) -> Result<TaskEval> {
-    let phantom = Phantom::from_config(&s.phantom, base_dir)
+    let phantom = Phantom::from_config(&s.twin.phantom, base_dir)
         .with_context(|| format!("loading the phantom of {task}"))?;
     let root = SimRng::new(EVAL_SEED);
     let mut pose_rng = root.fork("depth_eval.poses");
     let mut noise_rng = root.fork("camera.noise");
     let poses =
         endotwin_sim::dataset::centreline_poses(&phantom, opts.frames, Some(&mut pose_rng))?;
-    let mut renderer = Renderer::new(&phantom, &s.camera, &s.lights)?;
+    let mut renderer = Renderer::new(&phantom, &s.twin.camera, &s.twin.lights)?;
     let params = &s.controller.roi;
     let (mut ious, mut absrels, mut deltas, mut cerr) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut depth_s, mut roi_s, mut mismatch) = (0.0, 0.0, 0usize);
-    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.camera.fps.max(1e-6));
+    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.twin.camera.fps.max(1e-6));
     for (i, pose) in poses.iter().enumerate() {
         let f = renderer.render(
             &pose.world_from_camera,

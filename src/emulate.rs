@@ -334,7 +334,7 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
     RobotConfig {
         name: format!("{}-emulated", s.name),
         clock: ClockConfig {
-            rate_hz: s.camera.fps,
+            rate_hz: s.twin.camera.fps,
             time_scale: a.time_scale,
             ..Default::default()
         },
@@ -360,7 +360,7 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
             // The emulated servos' Velocity Limit (44): the XM430-W350's factory 350.
             max_velocity_units: endotwin_hal::emulator::dynamixel_device::FACTORY_VELOCITY_LIMIT,
             interpolate_ticks: true,
-            limits: s.motors.clone(),
+            limits: s.twin.motors.clone(),
         },
         fbg: FbgConfig {
             mode: FbgMode::Stream,
@@ -376,7 +376,7 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
             fourcc: "MJPG".into(),
             timeout_s: 1.0,
             intrinsics: a.camera_intrinsics.clone(),
-            fov_mask_radius_frac: s.camera.fov_mask_radius_frac,
+            fov_mask_radius_frac: s.twin.camera.fov_mask_radius_frac,
         },
         endoscope: m,
         depth: RobotDepth::default(),
@@ -424,12 +424,11 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         s.seed = seed;
     }
     let stop = stop_flag()?;
-    let mut twin =
-        Twin::new(&crate::twin_run::twin_config(&s), base_dir).context("building the twin")?;
+    let mut twin = Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
     let twin_cal = twin.fbg_calibration().clone();
     let wdm = wdm_calibration(&twin_cal, opts.grating_window_nm);
     let units = Units {
-        wheel_radius_m: s.wheels.radius_m,
+        wheel_radius_m: s.twin.wheels.radius_m,
         zero_ticks: ZERO_TICKS,
     };
     fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
@@ -447,7 +446,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         max_peaks: wdm.n_gratings() as u32,
     };
     let hopts = HyperionServerOptions {
-        scan_speed_hz: s.fbg.rate_hz.round() as u32,
+        scan_speed_hz: s.twin.fbg.rate_hz.round() as u32,
         ..Default::default()
     };
     let hyperion = match HyperionServer::bind_pair(
@@ -521,7 +520,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos())
         .unwrap_or(0);
-    let acq_period_ns = (1e9 / s.fbg.rate_hz.max(1e-3)).round().max(1.0) as u64;
+    let acq_period_ns = (1e9 / s.twin.fbg.rate_hz.max(1e-3)).round().max(1.0) as u64;
     let first_sample =
         FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
     if let Some(sample) = &first_sample {
@@ -559,7 +558,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         dynamixel_port: pty.clone(),
         dynamixel_ids: SERVO_IDS,
         zero_ticks: ZERO_TICKS,
-        wheel_radius_m: s.wheels.radius_m,
+        wheel_radius_m: s.twin.wheels.radius_m,
         mjpeg_url: format!("http://{}/stream", mjpeg.addr()),
         camera_intrinsics: twin.intrinsics(),
         fbg_calibration: cal_path.clone(),
@@ -620,7 +619,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     let _ = std::io::stdout().flush();
 
     // The world loop.
-    let dt_ns = Stamp::ns_from_seconds(s.physics.dt_s).max(1);
+    let dt_ns = Stamp::ns_from_seconds(s.twin.physics.dt_s).max(1);
     let chunk_ns = dt_ns;
     let frame_period_ns = s.control_period_ns();
     let mut next_frame_ns = if first_frame.is_some() {

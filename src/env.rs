@@ -268,7 +268,7 @@ impl TwinEnv {
             if !(a.is_finite() && a > 0.0) {
                 bail!("goal_advance_m must be positive and finite, got {a}");
             }
-            scenario.goal.progress_m = Some(scenario.endoscope.initial_insertion_m + a);
+            scenario.goal.progress_m = Some(scenario.twin.endoscope.initial_insertion_m + a);
         }
         if let Some(t) = opts.time_limit_s {
             if !(t.is_finite() && t > 0.0) {
@@ -321,7 +321,7 @@ impl TwinEnv {
 
     /// Camera image size (width, height).
     pub fn image_size(&self) -> (u32, u32) {
-        (self.base.camera.width, self.base.camera.height)
+        (self.base.twin.camera.width, self.base.twin.camera.height)
     }
 
     /// Nodes of the FBG shape reconstruction.
@@ -334,7 +334,7 @@ impl TwinEnv {
 
     /// The motor limits (the action's scale: a normalised action of 1 is `velocity_max`).
     pub fn limits(&self) -> &endotwin_hal::MotorLimits {
-        &self.base.motors
+        &self.base.twin.motors
     }
 
     /// How many resets so far (an episode counter; [`NavigatorPolicy`] rebuilds on a change).
@@ -361,8 +361,7 @@ impl TwinEnv {
         self.episode = None;
         let mut s = self.base.clone();
         s.seed = seed;
-        let mut twin =
-            Twin::new(&twin_run::twin_config(&s), &self.base_dir).context("building the twin")?;
+        let mut twin = Twin::new(&s.twin, s.seed, &self.base_dir).context("building the twin")?;
         let tap = (!self.opts.physics_only).then(|| {
             let tap = Rc::new(RefCell::new(None));
             twin.set_depth_tap(tap.clone());
@@ -421,7 +420,7 @@ impl TwinEnv {
                 action[i]
             );
         }
-        let v = self.base.motors.velocity_max;
+        let v = self.base.twin.motors.velocity_max;
         let velocity = [
             action[0].clamp(-1.0, 1.0) * v[0],
             action[1].clamp(-1.0, 1.0) * v[1],
@@ -434,7 +433,7 @@ impl TwinEnv {
     /// the motor limits as the runner does.
     pub fn step_velocity(&mut self, velocity: [f64; 3]) -> Result<StepOutput> {
         let period_ns = self.period_ns;
-        let limits = self.base.motors.clone();
+        let limits = self.base.twin.motors.clone();
         let ep = self.episode.as_mut().context("step before reset")?;
         if let Some(why) = &ep.ended {
             bail!("step after the episode ended ({why}); call reset first");
@@ -716,7 +715,7 @@ impl NavigatorPolicy {
             s.shape_sensing.clone(),
         )
         .context("building the FBG shape sensor from the fibre's calibration")?;
-        let nav = Navigator::new(s.controller.clone(), s.motors.clone(), depth)
+        let nav = Navigator::new(s.controller.clone(), s.twin.motors.clone(), depth)
             .context("building the navigator")?
             .with_shape_sensor(Box::new(sensor), model)
             .with_stopwatch(crate::runner::wall_stopwatch());

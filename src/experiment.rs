@@ -285,21 +285,22 @@ pub fn randomise(
     let mut slack = root.fork("tendon_slack");
     let r = Randomisation {
         seed: root.fork("seed").next_u64() >> 1,
-        initial_insertion_m: (s.endoscope.initial_insertion_m + pose.range(-0.01, 0.01)).max(0.0),
-        initial_roll_rad: s.endoscope.initial_roll_rad
+        initial_insertion_m: (s.twin.endoscope.initial_insertion_m + pose.range(-0.01, 0.01))
+            .max(0.0),
+        initial_roll_rad: s.twin.endoscope.initial_roll_rad
             + pose.range(-15f64.to_radians(), 15f64.to_radians()),
         wall_friction: fric.range(0.05, 0.2),
-        light_intensity: s.lights.intensity * light.range(0.8, 1.25),
-        light_specular: s.lights.specular * light.range(0.7, 1.3),
+        light_intensity: s.twin.lights.intensity * light.range(0.8, 1.25),
+        light_specular: s.twin.lights.specular * light.range(0.7, 1.3),
         tendon_slack_m: slack.range(0.0001, 0.0006),
     };
     s.seed = r.seed;
-    s.endoscope.initial_insertion_m = r.initial_insertion_m;
-    s.endoscope.initial_roll_rad = r.initial_roll_rad;
-    s.physics.wall_friction = r.wall_friction;
-    s.lights.intensity = r.light_intensity;
-    s.lights.specular = r.light_specular;
-    s.tendons.slack_m = r.tendon_slack_m;
+    s.twin.endoscope.initial_insertion_m = r.initial_insertion_m;
+    s.twin.endoscope.initial_roll_rad = r.initial_roll_rad;
+    s.twin.physics.wall_friction = r.wall_friction;
+    s.twin.lights.intensity = r.light_intensity;
+    s.twin.lights.specular = r.light_specular;
+    s.twin.tendons.slack_m = r.tendon_slack_m;
     r
 }
 
@@ -1390,13 +1391,13 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
         };
         let mut base = Scenario::load(&file)?;
         if let Some(a) = anatomy {
-            base.phantom = PhantomConfig::Generated(a.generator.clone());
+            base.twin.phantom = PhantomConfig::Generated(a.generator.clone());
         }
         for trial in 0..opts.trials {
             let mut s = base.clone();
             let z = randomise(&mut s, opts.seed, &label, trial);
             if let Some(a) = opts.goal_advance_m {
-                s.goal.progress_m = Some(s.endoscope.initial_insertion_m + a);
+                s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + a);
             }
             if let Some(t) = opts.time_limit_s {
                 s.goal.time_limit_s = t;
@@ -1468,7 +1469,7 @@ pub fn run_trial(spec: &TrialSpec, scenario_dir: &Path, out: Option<&Path>) -> T
     };
     match res {
         Ok(Ok(run)) => {
-            let half = spec.scenario.camera.width as f64 / 2.0;
+            let half = spec.scenario.twin.camera.width as f64 / 2.0;
             match Series::from_trace(&run.trace, half, run.metrics.e_mm_per_unit) {
                 Ok(se) => r.series = Some(se),
                 Err(e) => r.error = Some(format!("reading the trace: {e:#}")),
@@ -1544,7 +1545,7 @@ pub fn gather_finished(
             let tp = dir.join("trace.csv");
             let trace = std::fs::read_to_string(&tp)
                 .with_context(|| format!("reading {}", tp.display()))?;
-            let half = spec.scenario.camera.width as f64 / 2.0;
+            let half = spec.scenario.twin.camera.width as f64 / 2.0;
             match Series::from_trace(&trace, half, r.metrics.e_mm_per_unit) {
                 Ok(se) => r.series = Some(se),
                 Err(e) => r.error = Some(format!("reading the trace: {e:#}")),
@@ -2241,7 +2242,7 @@ mod tests {
             assert!((0.05..0.2).contains(&z.wall_friction));
             assert!((1e-4..6e-4).contains(&z.tendon_slack_m));
             assert!(z.initial_roll_rad.abs() <= 15f64.to_radians() + 1e-12);
-            assert_eq!(t.scenario.physics.wall_friction, z.wall_friction);
+            assert_eq!(t.scenario.twin.physics.wall_friction, z.wall_friction);
             assert_eq!(
                 t.scenario.goal.progress_m,
                 Some(z.initial_insertion_m + 0.05)
@@ -2253,14 +2254,14 @@ mod tests {
         assert_eq!(an.len(), 2 * 3 * 2);
         assert_eq!(an[0].case, "anatomy00");
         assert!(matches!(
-            an[0].scenario.phantom,
+            an[0].scenario.twin.phantom,
             PhantomConfig::Generated(_)
         ));
         assert_eq!(
-            an[0].scenario.endoscope.passive_length_m,
-            a[6].scenario.endoscope.passive_length_m
+            an[0].scenario.twin.endoscope.passive_length_m,
+            a[6].scenario.twin.endoscope.passive_length_m
         );
-        assert_ne!(an[0].scenario.phantom, an[6].scenario.phantom);
+        assert_ne!(an[0].scenario.twin.phantom, an[6].scenario.twin.phantom);
         let other = plan(&ExperimentOptions {
             seed: 2,
             ..opts.clone()

@@ -111,7 +111,7 @@ pub fn fault_names() -> Vec<&'static str> {
 /// Runs one row.
 pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -> Result<FaultRow> {
     let mut s = base.clone();
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + t.advance_m);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + t.advance_m);
     s.goal.time_limit_s = t.time_limit_s;
     s.faults = faults_with(fault, t.onset_s, t.duration_s);
     let r = run_scenario(&s, base_dir, &RunOptions::default())

@@ -150,7 +150,7 @@ pub fn profile(s: &Scenario, base_dir: &Path) -> Result<Profile> {
     let cfg = LoopConfig {
         period_ns: s.control_period_ns(),
         time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s),
-        limits: s.motors.clone(),
+        limits: s.twin.motors.clone(),
     };
     let mut plant = TimedTwin {
         twin,

@@ -407,7 +407,7 @@ fn default_task3() -> Scenario {
         name: "task3".into(),
         ..Default::default()
     };
-    s.phantom = endotwin_sim::config::PhantomConfig::Builtin {
+    s.twin.phantom = endotwin_sim::config::PhantomConfig::Builtin {
         name: endotwin_sim::config::BuiltinPhantom::Task3,
     };
     s
@@ -752,7 +752,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             randomize,
         } => {
             let (s, base) = load(&scenario)?;
-            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
+            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.twin.phantom, &base)
                 .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
             let export = if randomize {
                 endotwin_sim::dataset::export_randomized
@@ -761,8 +761,8 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
             };
             let summary = export(
                 &phantom,
-                &s.camera,
-                &s.lights,
+                &s.twin.camera,
+                &s.twin.lights,
                 frames,
                 seed.unwrap_or(s.seed),
                 &out,
@@ -930,7 +930,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         }
         Command::Phantom(PhantomCmd::Export { scenario, out }) => {
             let (s, base) = load(&scenario)?;
-            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
+            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.twin.phantom, &base)
                 .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
             phantom.write_obj(&out)?;
             let csv = out.with_extension("centreline.csv");

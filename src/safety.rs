@@ -17,7 +17,7 @@ pub fn limits(s: &Scenario) -> SafetyLimits {
         max_insertion_speed_m_s: s.safety.max_insertion_speed_m_s,
         max_deflection_rad: s.safety.max_deflection_rad,
         max_elastic_energy_j: s.safety.max_elastic_energy_j,
-        motors: s.motors.clone(),
+        motors: s.twin.motors.clone(),
     }
 }
 

@@ -16,6 +16,7 @@ use endotwin_sim::config::{
     CameraConfig, EndoscopeConfig, FibreConfig, LightConfig, PhantomConfig, PhysicsConfig,
     TendonConfig, TissueConfig, WheelConfig,
 };
+use endotwin_sim::twin::TwinConfig;
 use serde::{Deserialize, Serialize};
 
 /// Where the controller's depth comes from.
@@ -125,8 +126,14 @@ pub fn default_motor_limits() -> MotorLimits {
 }
 
 /// A whole scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+///
+/// The twin's sections ([`TwinConfig`]: phantom, endoscope, tendons, wheels, physics, tissue,
+/// camera, lights, fbg, motors) are held once, in [`Scenario::twin`], and are read from and
+/// written to top-level tables of the same names as the other sections: a scenario file is
+/// flat, `twin` is not a table of its own. Serde's `flatten` would lose `deny_unknown_fields`
+/// and the field paths of errors, so the (de)serialisation is written out below; it behaves as
+/// `#[derive]` with `#[serde(default, deny_unknown_fields)]` would on the flat struct.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
     /// A short name for outputs.
     pub name: String,
@@ -136,26 +143,9 @@ pub struct Scenario {
     pub goal: GoalConfig,
     /// Safety supervisor limits.
     pub safety: SafetyConfig,
-    /// The phantom.
-    pub phantom: PhantomConfig,
-    /// The endoscope's body.
-    pub endoscope: EndoscopeConfig,
-    /// The tendon drive (q1, q2).
-    pub tendons: TendonConfig,
-    /// The friction-wheel insertion drive (q3).
-    pub wheels: WheelConfig,
-    /// Physics integration and contact.
-    pub physics: PhysicsConfig,
-    /// The phantom's tissue mechanics (rigid, or a compliant wall on a mobile colon).
-    pub tissue: TissueConfig,
-    /// The tip camera (its `fps` is the control rate).
-    pub camera: CameraConfig,
-    /// The tip lights.
-    pub lights: LightConfig,
-    /// The FBG fibre.
-    pub fbg: FibreConfig,
-    /// Motor position and speed limits.
-    pub motors: MotorLimits,
+    /// The twin: phantom, endoscope body, drives, physics, tissue, camera, lights, FBG fibre
+    /// and motor limits (the tables `[phantom]` ... `[motors]`).
+    pub twin: TwinConfig,
     /// Controller parameters (the paper's defaults).
     pub controller: NavigatorParams,
     /// The controller's FBG shape sensing (filter and reconstruction).
@@ -166,6 +156,22 @@ pub struct Scenario {
     pub faults: crate::faults::FaultsConfig,
 }
 
+/// The default twin of a scenario (Task 1's builtin phantom, the default scope and sensors).
+pub fn default_twin() -> TwinConfig {
+    TwinConfig {
+        phantom: PhantomConfig::default(),
+        endoscope: EndoscopeConfig::default(),
+        tendons: TendonConfig::default(),
+        wheels: WheelConfig::default(),
+        physics: PhysicsConfig::default(),
+        tissue: TissueConfig::default(),
+        camera: CameraConfig::default(),
+        lights: LightConfig::default(),
+        fbg: FibreConfig::default(),
+        motors: default_motor_limits(),
+    }
+}
+
 impl Default for Scenario {
     fn default() -> Self {
         Self {
@@ -173,21 +179,137 @@ impl Default for Scenario {
             seed: 1,
             goal: GoalConfig::default(),
             safety: SafetyConfig::default(),
-            phantom: PhantomConfig::default(),
-            endoscope: EndoscopeConfig::default(),
-            tendons: TendonConfig::default(),
-            wheels: WheelConfig::default(),
-            physics: PhysicsConfig::default(),
-            tissue: TissueConfig::default(),
-            camera: CameraConfig::default(),
-            lights: LightConfig::default(),
-            fbg: FibreConfig::default(),
-            motors: default_motor_limits(),
+            twin: default_twin(),
             controller: NavigatorParams::default(),
             shape_sensing: FbgFilterParams::default(),
             depth: DepthConfig::default(),
             faults: crate::faults::FaultsConfig::default(),
         }
+    }
+}
+
+/// The top-level tables of a scenario file, in file order.
+const SCENARIO_FIELDS: &[&str] = &[
+    "name",
+    "seed",
+    "goal",
+    "safety",
+    "phantom",
+    "endoscope",
+    "tendons",
+    "wheels",
+    "physics",
+    "tissue",
+    "camera",
+    "lights",
+    "fbg",
+    "motors",
+    "controller",
+    "shape_sensing",
+    "depth",
+    "faults",
+];
+
+/// A top-level key of a scenario file. Deserialised as a field identifier, so an unknown key
+/// is reported as serde's derive reports it (`unknown field `x`, expected one of ...`), at the
+/// key's span, and the key becomes the first element of the error's field path.
+#[derive(Deserialize, Clone, Copy)]
+#[serde(field_identifier, rename_all = "snake_case")]
+enum ScenarioField {
+    Name,
+    Seed,
+    Goal,
+    Safety,
+    Phantom,
+    Endoscope,
+    Tendons,
+    Wheels,
+    Physics,
+    Tissue,
+    Camera,
+    Lights,
+    Fbg,
+    Motors,
+    Controller,
+    ShapeSensing,
+    Depth,
+    Faults,
+}
+
+impl Serialize for Scenario {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let t = &self.twin;
+        let mut st = ser.serialize_struct("Scenario", SCENARIO_FIELDS.len())?;
+        st.serialize_field("name", &self.name)?;
+        st.serialize_field("seed", &self.seed)?;
+        st.serialize_field("goal", &self.goal)?;
+        st.serialize_field("safety", &self.safety)?;
+        st.serialize_field("phantom", &t.phantom)?;
+        st.serialize_field("endoscope", &t.endoscope)?;
+        st.serialize_field("tendons", &t.tendons)?;
+        st.serialize_field("wheels", &t.wheels)?;
+        st.serialize_field("physics", &t.physics)?;
+        st.serialize_field("tissue", &t.tissue)?;
+        st.serialize_field("camera", &t.camera)?;
+        st.serialize_field("lights", &t.lights)?;
+        st.serialize_field("fbg", &t.fbg)?;
+        st.serialize_field("motors", &t.motors)?;
+        st.serialize_field("controller", &self.controller)?;
+        st.serialize_field("shape_sensing", &self.shape_sensing)?;
+        st.serialize_field("depth", &self.depth)?;
+        st.serialize_field("faults", &self.faults)?;
+        st.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Scenario {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Scenario;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("struct Scenario")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<Scenario, A::Error> {
+                use ScenarioField as F;
+                let mut s = Scenario::default();
+                let mut seen = [false; SCENARIO_FIELDS.len()];
+                while let Some(key) = map.next_key::<ScenarioField>()? {
+                    if std::mem::replace(&mut seen[key as usize], true) {
+                        return Err(serde::de::Error::duplicate_field(
+                            SCENARIO_FIELDS[key as usize],
+                        ));
+                    }
+                    let t = &mut s.twin;
+                    match key {
+                        F::Name => s.name = map.next_value()?,
+                        F::Seed => s.seed = map.next_value()?,
+                        F::Goal => s.goal = map.next_value()?,
+                        F::Safety => s.safety = map.next_value()?,
+                        F::Phantom => t.phantom = map.next_value()?,
+                        F::Endoscope => t.endoscope = map.next_value()?,
+                        F::Tendons => t.tendons = map.next_value()?,
+                        F::Wheels => t.wheels = map.next_value()?,
+                        F::Physics => t.physics = map.next_value()?,
+                        F::Tissue => t.tissue = map.next_value()?,
+                        F::Camera => t.camera = map.next_value()?,
+                        F::Lights => t.lights = map.next_value()?,
+                        F::Fbg => t.fbg = map.next_value()?,
+                        F::Motors => t.motors = map.next_value()?,
+                        F::Controller => s.controller = map.next_value()?,
+                        F::ShapeSensing => s.shape_sensing = map.next_value()?,
+                        F::Depth => s.depth = map.next_value()?,
+                        F::Faults => s.faults = map.next_value()?,
+                    }
+                }
+                Ok(s)
+            }
+        }
+        de.deserialize_struct("Scenario", SCENARIO_FIELDS, Visit)
     }
 }
 
@@ -288,7 +410,7 @@ impl Scenario {
             .check(file)
             .map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
         crate::robot_config::fov_mask_into_roi(
-            scenario.camera.fov_mask_radius_frac,
+            scenario.twin.camera.fov_mask_radius_frac,
             &mut scenario.controller.roi,
         )
         .map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
@@ -332,7 +454,7 @@ impl Scenario {
             path,
             centreline,
             scale,
-        } = &self.phantom
+        } = &self.twin.phantom
         {
             let base = Self::base_dir(file);
             let p = base.join(path);
@@ -355,7 +477,7 @@ impl Scenario {
                 return f("phantom.scale", format!("must be positive, got {scale}"));
             }
         }
-        let e = &self.endoscope;
+        let e = &self.twin.endoscope;
         for (name, v) in [
             ("endoscope.active_length_m", e.active_length_m),
             ("endoscope.passive_length_m", e.passive_length_m),
@@ -376,14 +498,14 @@ impl Scenario {
                 "endoscope.linear_density_kg_per_m",
                 e.linear_density_kg_per_m,
             ),
-            ("physics.dt_s", self.physics.dt_s),
-            ("camera.fps", self.camera.fps),
-            ("camera.fov_deg", self.camera.fov_deg),
-            ("fbg.grating_spacing_m", self.fbg.grating_spacing_m),
-            ("fbg.core_radius_m", self.fbg.core_radius_m),
-            ("fbg.rate_hz", self.fbg.rate_hz),
-            ("wheels.radius_m", self.wheels.radius_m),
-            ("tendons.pulley_radius_m", self.tendons.pulley_radius_m),
+            ("physics.dt_s", self.twin.physics.dt_s),
+            ("camera.fps", self.twin.camera.fps),
+            ("camera.fov_deg", self.twin.camera.fov_deg),
+            ("fbg.grating_spacing_m", self.twin.fbg.grating_spacing_m),
+            ("fbg.core_radius_m", self.twin.fbg.core_radius_m),
+            ("fbg.rate_hz", self.twin.fbg.rate_hz),
+            ("wheels.radius_m", self.twin.wheels.radius_m),
+            ("tendons.pulley_radius_m", self.twin.tendons.pulley_radius_m),
         ] {
             if !positive(v) {
                 return f(name, format!("must be positive and finite, got {v}"));
@@ -395,33 +517,33 @@ impl Scenario {
                 format!("need at least 4 links, got {}", e.links),
             );
         }
-        if !(self.camera.width >= 16 && self.camera.height >= 16) {
+        if !(self.twin.camera.width >= 16 && self.twin.camera.height >= 16) {
             return f(
                 "camera.width",
                 "camera images must be at least 16 x 16".into(),
             );
         }
-        if let Some(frac) = self.camera.fov_mask_radius_frac {
+        if let Some(frac) = self.twin.camera.fov_mask_radius_frac {
             endotwin_controller::roi::validate_fov_mask(frac)
                 .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
         }
-        if self.camera.fov_deg.is_nan() || self.camera.fov_deg >= 200.0 {
+        if self.twin.camera.fov_deg.is_nan() || self.twin.camera.fov_deg >= 200.0 {
             return f(
                 "camera.fov_deg",
                 "the equidistant fisheye supports up to 200 degrees".into(),
             );
         }
-        if !(self.fbg.outer_cores == 3 || self.fbg.outer_cores == 6) {
+        if !(self.twin.fbg.outer_cores == 3 || self.twin.fbg.outer_cores == 6) {
             return f(
                 "fbg.outer_cores",
-                format!("must be 3 or 6, got {}", self.fbg.outer_cores),
+                format!("must be 3 or 6, got {}", self.twin.fbg.outer_cores),
             );
         }
-        if self.fbg.noise_pm.is_nan() || self.fbg.noise_pm < 0.0 {
+        if self.twin.fbg.noise_pm.is_nan() || self.twin.fbg.noise_pm < 0.0 {
             return f("fbg.noise_pm", "must be non-negative".into());
         }
-        let period = 1.0 / self.camera.fps;
-        let steps = period / self.physics.dt_s;
+        let period = 1.0 / self.twin.camera.fps;
+        let steps = period / self.twin.physics.dt_s;
         if steps < 1.0 {
             return f(
                 "physics.dt_s",
@@ -429,7 +551,7 @@ impl Scenario {
             );
         }
         for i in 0..3 {
-            let m = &self.motors;
+            let m = &self.twin.motors;
             if m.position_min[i].partial_cmp(&m.position_max[i]) != Some(Ordering::Less) {
                 return f(
                     "motors.position_min",
@@ -486,7 +608,7 @@ impl Scenario {
                 None => ("safety.supervisor".to_string(), m),
             })?;
         self.faults.validate()?;
-        endotwin_sim::tissue::check_config(&self.tissue)
+        endotwin_sim::tissue::check_config(&self.twin.tissue)
             .map_err(|e| (e.field.clone(), e.message.clone()))?;
         self.controller.validate().map_err(|m| {
             let field = m
@@ -501,12 +623,12 @@ impl Scenario {
 
     /// The control period in integer nanoseconds (1 / camera.fps).
     pub fn control_period_ns(&self) -> u64 {
-        endotwin_hal::Stamp::ns_from_seconds(1.0 / self.camera.fps)
+        endotwin_hal::Stamp::ns_from_seconds(1.0 / self.twin.camera.fps)
     }
 
     /// Physics steps per control period (the period is divided into whole steps).
     pub fn physics_substeps(&self) -> u32 {
-        ((1.0 / self.camera.fps) / self.physics.dt_s)
+        ((1.0 / self.twin.camera.fps) / self.twin.physics.dt_s)
             .round()
             .max(1.0) as u32
     }

@@ -16,7 +16,7 @@ use endotwin_controller::fbg::FbgShapeSensor;
 use endotwin_controller::shape::ElasticModel;
 use endotwin_controller::{roi, DepthError, DepthEstimator, DepthMap, Method, Navigator};
 use endotwin_hal::{CameraFrame, Stamp};
-use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
+use endotwin_sim::twin::{CameraTruth, Twin};
 
 use crate::faults::FaultyPlant;
 use crate::guard::RunGuard;
@@ -90,7 +90,7 @@ pub fn apply_overrides(s: &mut Scenario, o: &RunOptions) {
         s.controller.mpc.energy_scale_j = e;
     }
     if let Some(hz) = o.control_rate_hz {
-        s.camera.fps = hz;
+        s.twin.camera.fps = hz;
     }
     if let Some(seed) = o.seed {
         s.seed = seed;
@@ -100,32 +100,15 @@ pub fn apply_overrides(s: &mut Scenario, o: &RunOptions) {
     }
 }
 
-/// The twin's sections of a scenario.
-pub fn twin_config(s: &Scenario) -> TwinConfig {
-    TwinConfig {
-        phantom: s.phantom.clone(),
-        endoscope: s.endoscope.clone(),
-        tendons: s.tendons.clone(),
-        wheels: s.wheels.clone(),
-        physics: s.physics.clone(),
-        tissue: s.tissue.clone(),
-        camera: s.camera.clone(),
-        lights: s.lights.clone(),
-        fibre: s.fbg.clone(),
-        limits: s.motors.clone(),
-        seed: s.seed,
-    }
-}
-
 /// The endoscope's elastic model as the controller knows it (from the scenario: on the robot
 /// this is the scope's datasheet).
 pub fn elastic_model(s: &Scenario) -> ElasticModel {
     ElasticModel {
-        active_bending_stiffness_nm2: s.endoscope.active_bending_stiffness_nm2,
-        shaft_bending_stiffness_nm2: s.endoscope.shaft_bending_stiffness_nm2,
-        torsional_stiffness_nm2: s.endoscope.torsional_stiffness_nm2,
-        active_length_m: s.endoscope.active_length_m,
-        sensed_length_m: s.endoscope.active_length_m + s.endoscope.passive_length_m,
+        active_bending_stiffness_nm2: s.twin.endoscope.active_bending_stiffness_nm2,
+        shaft_bending_stiffness_nm2: s.twin.endoscope.shaft_bending_stiffness_nm2,
+        torsional_stiffness_nm2: s.twin.endoscope.torsional_stiffness_nm2,
+        active_length_m: s.twin.endoscope.active_length_m,
+        sensed_length_m: s.twin.endoscope.active_length_m + s.twin.endoscope.passive_length_m,
     }
 }
 
@@ -140,7 +123,7 @@ pub fn build_with(
     base_dir: &Path,
     wrap: impl FnOnce(Box<dyn DepthEstimator>) -> Box<dyn DepthEstimator>,
 ) -> Result<(Twin, Navigator)> {
-    let mut twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
+    let mut twin = Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
     let depth: Box<dyn DepthEstimator> = match s.depth.source {
         DepthSource::Oracle => {
             let tap = Rc::new(RefCell::new(None));
@@ -167,7 +150,7 @@ pub fn build_with(
         s.shape_sensing.clone(),
     )
     .context("building the FBG shape sensor from the fibre's calibration")?;
-    let nav = Navigator::new(s.controller.clone(), s.motors.clone(), depth)
+    let nav = Navigator::new(s.controller.clone(), s.twin.motors.clone(), depth)
         .context("building the navigator")?
         .with_shape_sensor(Box::new(sensor), model)
         .with_stopwatch(crate::runner::wall_stopwatch());
@@ -289,10 +272,10 @@ pub struct RunResult {
 pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> Result<RunResult> {
     let mut s = scenario.clone();
     apply_overrides(&mut s, opts);
-    if !(s.camera.fps.is_finite() && s.camera.fps > 0.0) {
+    if !(s.twin.camera.fps.is_finite() && s.twin.camera.fps > 0.0) {
         anyhow::bail!(
             "--control-rate-hz must be positive and finite, got {}",
-            s.camera.fps
+            s.twin.camera.fps
         );
     }
     let (twin, mut nav) = build(&s, base_dir)?;
@@ -304,7 +287,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     let cfg = LoopConfig {
         period_ns,
         time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s),
-        limits: s.motors.clone(),
+        limits: s.twin.motors.clone(),
     };
     // Faults (none by default: then the wrapper is transparent) and the safety supervisor.
     let mut twin = FaultyPlant::new(twin, &s.faults, s.seed, cfg.time_limit_ns);
@@ -323,7 +306,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
         seed: s.seed,
         goal_m,
         e_mm_per_unit: 1.2,
-        loops: crate::metrics::LoopMetrics::for_scope(s.endoscope.active_length_m),
+        loops: crate::metrics::LoopMetrics::for_scope(s.twin.endoscope.active_length_m),
         reduction: s
             .controller
             .reduction

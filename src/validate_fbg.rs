@@ -70,24 +70,24 @@ impl FbgReport {
 /// Runs the validation on `scenario` (its phantom, endoscope and fibre).
 pub fn run(scenario: &Scenario) -> Result<FbgReport> {
     let seconds = 20.0;
-    let phantom = Phantom::from_config(&scenario.phantom, std::path::Path::new("."))
+    let phantom = Phantom::from_config(&scenario.twin.phantom, std::path::Path::new("."))
         .context("loading the phantom")?;
     let mut rng = SimRng::new(scenario.seed).fork("body");
     let limits = endotwin_sim::validate_physics::validation_limits();
     let mut body = ScopeBody::new(
-        &scenario.endoscope,
-        &scenario.tendons,
-        &scenario.wheels,
-        &scenario.physics,
+        &scenario.twin.endoscope,
+        &scenario.twin.tendons,
+        &scenario.twin.wheels,
+        &scenario.twin.physics,
         &limits,
         &phantom,
         &mut rng,
     )
     .context("building the rod")?;
-    let dt_ns = endotwin_hal::Stamp::ns_from_seconds(scenario.physics.dt_s).max(1);
-    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / scenario.fbg.rate_hz).max(1);
-    let steps = (seconds / scenario.physics.dt_s).round() as u64;
-    let per_cmd = ((0.02 / scenario.physics.dt_s).round() as u64).max(1);
+    let dt_ns = endotwin_hal::Stamp::ns_from_seconds(scenario.twin.physics.dt_s).max(1);
+    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / scenario.twin.fbg.rate_hz).max(1);
+    let steps = (seconds / scenario.twin.physics.dt_s).round() as u64;
+    let per_cmd = ((0.02 / scenario.twin.physics.dt_s).round() as u64).max(1);
     let mut frames = Vec::new();
     let mut cmd = [0.0, 0.0, 0.02];
     let (mut t_ns, mut next_ns) = (0u64, 0u64);
@@ -108,14 +108,14 @@ pub fn run(scenario: &Scenario) -> Result<FbgReport> {
     let model = elastic_model(scenario);
     // The first second is left out: the rod settles from its straight initial pose into the
     // phantom under gravity (an undamped transient the filters need time to follow).
-    let warmup_frames = (scenario.fbg.rate_hz * 1.0).round() as usize;
+    let warmup_frames = (scenario.twin.fbg.rate_hz * 1.0).round() as usize;
     let opts = FbgValidationOptions {
         seed: scenario.seed,
         strain_field: StrainField::Cellwise,
         warmup_frames,
     };
     let twin = validate_fbg(
-        &scenario.fbg,
+        &scenario.twin.fbg,
         &model,
         &scenario.shape_sensing,
         &frames,
@@ -126,12 +126,17 @@ pub fn run(scenario: &Scenario) -> Result<FbgReport> {
         strain_field: StrainField::Linear,
         ..opts
     };
-    let analytic =
-        validate_fbg_analytic(&scenario.fbg, &model, &scenario.shape_sensing, &opts, 4.0)
-            .context("validating on analytic shapes")?;
+    let analytic = validate_fbg_analytic(
+        &scenario.twin.fbg,
+        &model,
+        &scenario.shape_sensing,
+        &opts,
+        4.0,
+    )
+    .context("validating on analytic shapes")?;
     Ok(FbgReport {
         twin_seconds: seconds,
-        rate_hz: scenario.fbg.rate_hz,
+        rate_hz: scenario.twin.fbg.rate_hz,
         twin,
         analytic,
     })

@@ -13,7 +13,7 @@ use endotwin_sim::twin::Twin;
 fn task3() -> (Scenario, PathBuf) {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task3.toml")).expect("scenario loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.05);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.05);
     s.goal.time_limit_s = 30.0;
     (s, dir.to_path_buf())
 }
@@ -133,7 +133,7 @@ fn column(trace: &str, name: &str) -> Vec<String> {
 #[test]
 fn non_finite_sensor_values_never_reach_a_command() {
     let (mut s, dir) = task3();
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.03);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.03);
     s.faults.fbg_non_finite.start_s = 0.5;
     s.faults.fbg_non_finite.duration_s = 2.0;
     s.faults.fbg_non_finite.probability = 0.5;

@@ -60,7 +60,7 @@ use std::path::Path;
 
 use endotwin::runner::{run_loop_supervised, Flow, LoopConfig};
 use endotwin::scenario::Scenario;
-use endotwin::twin_run::{build, twin_config};
+use endotwin::twin_run::build;
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::{roi, DepthMap, Law};
 use endotwin_hal::{Camera, MotorCommand, Motors, Stamp};
@@ -127,7 +127,7 @@ fn closed_loop(
     let cfg = LoopConfig {
         period_ns: s.control_period_ns(),
         time_limit_ns: Stamp::ns_from_seconds(RUN_S),
-        limits: s.motors.clone(),
+        limits: s.twin.motors.clone(),
     };
     let mut supervisor = endotwin::safety::supervisor(s);
     let mut recs = Vec::new();
@@ -157,7 +157,7 @@ fn closed_loop(
 
 /// A replica of the twin at the state of step `k` (before that step's command is applied).
 fn replica(s: &Scenario, dir: &Path, recs: &[Rec], k: usize) -> Twin {
-    let mut tw = Twin::new(&twin_config(s), dir).expect("replica twin");
+    let mut tw = Twin::new(&s.twin, s.seed, dir).expect("replica twin");
     for r in &recs[..k] {
         tw.advance_to(r.t_ns);
         Motors::command(
@@ -258,7 +258,7 @@ fn fd_column(s: &Scenario, base: &Path, recs: &[Rec], k: usize, a: usize, dir: f
     let (delta, pre, vcap, tol) = if a < 2 {
         // The dead band in motor angle: slack plus a few hysteresis lengths (the Dahl lag
         // saturates over its length h), through the pulley radius; 1.5 times that.
-        let t = &s.tendons;
+        let t = &s.twin.tendons;
         let b = 1.5 * (t.slack_m + 3.0 * t.hysteresis_m) / t.pulley_radius_m;
         (DELTA_RAD, b, 0.5, 1e-4)
     } else {
@@ -371,8 +371,8 @@ fn adapted_image_jacobian_matches_the_twins_finite_differences() {
     let (recs, net) = closed_loop(&s, dir);
     let period_s = s.control_period_ns() as f64 * 1e-9;
     let states = pick_states(&recs, period_s);
-    let half = s.camera.width as f64 / 2.0;
-    let vmax = s.motors.velocity_max;
+    let half = s.twin.camera.width as f64 / 2.0;
+    let vmax = s.twin.motors.velocity_max;
     // Ĵ in physical units: J_c[:, a] = (W/2) J_n[:, a] / qdot_max[a] (px/rad, px/m).
     let phys = |jn: [[f64; 3]; 2]| {
         let mut j = [[0.0; 3]; 2];
@@ -413,7 +413,7 @@ fn adapted_image_jacobian_matches_the_twins_finite_differences() {
         }
     }
     {
-        let t = &s.tendons;
+        let t = &s.twin.tendons;
         let mut steps: Vec<f64> = Vec::new();
         let mut reversals = [0usize; 2];
         for i in first + 1..recs.len() - 1 {

@@ -147,7 +147,7 @@ fn stat_of_hand_made_samples() {
 fn metrics_json_agrees_with_its_own_trace() {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.02);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.02);
     s.goal.time_limit_s = 20.0;
     let r = run_scenario(&s, dir, &RunOptions::default()).expect("the run completes");
     let m = &r.metrics;

@@ -25,7 +25,7 @@ fn run_recorded(
     file: &Path,
 ) -> (endotwin::twin_run::RunResult, RrdSummary) {
     let mut s = Scenario::load(&scenarios().join("task1.toml")).expect("scenario loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + advance_m);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + advance_m);
     s.goal.time_limit_s = time_limit_s;
     let r = run_scenario(
         &s,

@@ -29,7 +29,7 @@ fn record(s: &Scenario, dir: &Path, log: &Path) -> Vec<[f64; 3]> {
     let cfg = LoopConfig {
         period_ns: s.control_period_ns(),
         time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s),
-        limits: s.motors.clone(),
+        limits: s.twin.motors.clone(),
     };
     let mut supervisor = endotwin::safety::supervisor(s);
     let mut out = BufWriter::new(std::fs::File::create(log).unwrap());

@@ -14,7 +14,7 @@ use endotwin::twin_run::{run_scenario, RunOptions};
 fn task3() -> (Scenario, PathBuf) {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task3.toml")).expect("scenario loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.05);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.05);
     s.goal.time_limit_s = 20.0;
     (s, dir.to_path_buf())
 }
@@ -73,7 +73,7 @@ fn contact_force_over_its_window_stops_the_run() {
     // The stopping step is the first whose window average (the last 0.1 s of rows) exceeds the
     // limit: recompute it from the trace.
     let f = column(&trace, "max_contact_n");
-    let n = ((w.safety.contact_force_window_s * w.camera.fps).round() as usize).max(1);
+    let n = ((w.safety.contact_force_window_s * w.twin.camera.fps).round() as usize).max(1);
     let first = (0..f.len()).find(|&k| {
         let a = k.saturating_sub(n - 1);
         f[a..=k].iter().sum::<f64>() / (k + 1 - a) as f64 > limit

@@ -11,7 +11,7 @@ use endotwin_controller::Method;
 fn run(task: u32, method: Method, advance_m: f64) -> endotwin::metrics::Metrics {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join(format!("task{task}.toml"))).expect("scenario loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + advance_m);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + advance_m);
     s.goal.time_limit_s = 60.0;
     let r = run_scenario(
         &s,

@@ -18,7 +18,7 @@ fn task1_navigates_on_vden_depth_to_a_shortened_goal() {
     // kernels differ; on 10 cm VDEN gives 0.139 on the former.)
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("scenario loads");
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.10);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.10);
     s.goal.time_limit_s = 60.0;
     let r = run_scenario(
         &s,

@@ -218,7 +218,7 @@ impl Twin {
     /// The camera rate, frames per second.
     #[getter]
     fn fps(&self) -> f64 {
-        self.env.scenario().camera.fps
+        self.env.scenario().twin.camera.fps
     }
 
     /// The current episode's scenario, as TOML.

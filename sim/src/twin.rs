@@ -26,8 +26,10 @@ use crate::truth::ScopeTruth;
 /// buffer; 256 samples = 0.256 s at 1 kHz).
 pub const FIBRE_QUEUE_LEN: usize = 256;
 
-/// Everything needed to build a twin (the twin's sections of a scenario).
-#[derive(Debug, Clone)]
+/// Everything needed to build a twin: the twin's sections of a scenario, held once (a
+/// scenario holds one `TwinConfig`, and its TOML tables `[phantom]` ... `[motors]` are these
+/// fields, under the same names).
+#[derive(Debug, Clone, PartialEq)]
 pub struct TwinConfig {
     /// The phantom.
     pub phantom: PhantomConfig,
@@ -46,11 +48,9 @@ pub struct TwinConfig {
     /// Lights.
     pub lights: LightConfig,
     /// FBG fibre.
-    pub fibre: FibreConfig,
+    pub fbg: FibreConfig,
     /// Motor limits.
-    pub limits: MotorLimits,
-    /// The scenario seed.
-    pub seed: u64,
+    pub motors: MotorLimits,
 }
 
 /// A failure of one of the twin's simulated devices or of its construction.
@@ -123,9 +123,10 @@ pub struct Twin {
 }
 
 impl Twin {
-    /// Builds the twin. `base_dir` resolves the scenario's relative paths.
-    pub fn new(cfg: &TwinConfig, base_dir: &Path) -> Result<Self, TwinError> {
-        let root = SimRng::new(cfg.seed);
+    /// Builds the twin. `seed` is the scenario's seed (the twin's random streams fork from
+    /// it); `base_dir` resolves the scenario's relative paths.
+    pub fn new(cfg: &TwinConfig, seed: u64, base_dir: &Path) -> Result<Self, TwinError> {
+        let root = SimRng::new(seed);
         let phantom = Phantom::from_config(&cfg.phantom, base_dir)
             .map_err(|e| TwinError::new("twin phantom", ErrorKind::Configuration, e))?;
         let mut rng_body = root.fork("body");
@@ -134,14 +135,14 @@ impl Twin {
             &cfg.tendons,
             &cfg.wheels,
             &cfg.physics,
-            &cfg.limits,
+            &cfg.motors,
             &phantom,
             Some(&cfg.tissue),
             &mut rng_body,
         )
         .map_err(|e| TwinError::new("twin body", ErrorKind::Configuration, e))?;
         let sensed = cfg.endoscope.active_length_m + cfg.endoscope.passive_length_m;
-        let fibre = FibreModel::new(&cfg.fibre, sensed, cfg.endoscope.active_length_m)
+        let fibre = FibreModel::new(&cfg.fbg, sensed, cfg.endoscope.active_length_m)
             .map_err(|e| TwinError::new("twin fbg", ErrorKind::Configuration, e))?
             .with_strain_field(crate::fibre::StrainField::Cellwise);
         let renderer = Renderer::new(&phantom, &cfg.camera, &cfg.lights)
@@ -162,14 +163,14 @@ impl Twin {
             t_ns: 0,
             command: [0.0; 3],
             camera_period_ns: Stamp::ns_from_seconds(1.0 / cfg.camera.fps).max(1),
-            fibre_period_ns: Stamp::ns_from_seconds(1.0 / cfg.fibre.rate_hz).max(1),
+            fibre_period_ns: Stamp::ns_from_seconds(1.0 / cfg.fbg.rate_hz).max(1),
             next_camera_ns: 0,
             next_fibre_ns: 0,
             camera_seq: 0,
             fibre_seq: 0,
             fibre_queue: std::collections::VecDeque::new(),
             camera_truth: None,
-            temperature_drift_k_per_s: cfg.fibre.temperature_drift_k_per_s,
+            temperature_drift_k_per_s: cfg.fbg.temperature_drift_k_per_s,
             motor_seq: 0,
             depth_tap: None,
             wall_params,
