@@ -7,7 +7,7 @@
 //! frame:
 //!
 //! * deep-region IoU between the estimated and the true deepest-5 % sets
-//!   ([`crate::twin_run::deep_region_iou`]);
+//!   ([`crate::metrics::deep_region_iou`]);
 //! * AbsRel and delta < 1.25 of the estimate after least-squares scale-and-shift alignment to
 //!   the true ray distance;
 //! * the centroid error: the distance in pixels between the ROI centroid p found in the
@@ -27,8 +27,8 @@ use endotwin_sim::render::Renderer;
 use endotwin_sim::rng::SimRng;
 use serde::Serialize;
 
+use crate::metrics::deep_region_iou;
 use crate::scenario::Scenario;
-use crate::twin_run::deep_region_iou;
 
 /// Seed of the evaluation poses and sensor noise (training used 101 and 102, the Python
 /// held-out sets 901 and 902).

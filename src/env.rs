@@ -719,7 +719,7 @@ impl NavigatorPolicy {
             .context("building the navigator")?
             .with_shape_sensor(Box::new(sensor), model)
             .with_stopwatch(crate::runner::wall_stopwatch());
-        Ok((nav, crate::safety::supervisor(&s)))
+        Ok((nav, s.supervisor()))
     }
 
     /// The controller's command for the env's latest frame, SI. Rebuilt (fresh navigator and

@@ -124,7 +124,7 @@ pub fn run_row(base: &Scenario, base_dir: &Path, fault: &str, t: &TableConfig) -
     } else {
         "failed"
     };
-    let lim = crate::safety::limits(&s);
+    let lim = s.safety_limits();
     let dt = s.control_period_ns() as f64 * 1e-9;
     let mut rdr = csv::Reader::from_reader(r.trace.as_bytes());
     let h = rdr.headers()?.clone();

@@ -18,9 +18,10 @@ use endotwin_hal::{
 use endotwin_sim::twin::{Twin, TwinError};
 use serde::Serialize;
 
+use crate::metrics::deep_region_iou;
 use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError};
 use crate::scenario::Scenario;
-use crate::twin_run::{build_with, deep_region_iou, trace_row};
+use crate::twin_run::{build_with, trace_row};
 
 /// Accumulated wall seconds per stage.
 #[derive(Debug, Clone, Default, Serialize)]

@@ -2,6 +2,25 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Deep-region IoU of an estimated depth map against the truth (both through the ROI's
+/// deep-set rule, before the largest-component step).
+pub fn deep_region_iou(
+    est: &endotwin_controller::DepthMap,
+    truth_m: &[f32],
+    fraction: f64,
+) -> Option<f64> {
+    if est.values.len() != truth_m.len() {
+        return None;
+    }
+    let (a, b) = (
+        endotwin_controller::roi::deep_set(&est.values, fraction)?,
+        endotwin_controller::roi::deep_set(truth_m, fraction)?,
+    );
+    let inter = a.iter().zip(&b).filter(|(x, y)| **x && **y).count();
+    let union = a.iter().zip(&b).filter(|(x, y)| **x || **y).count();
+    (union > 0).then(|| inter as f64 / union as f64)
+}
+
 /// Running mean / standard deviation / max / time integral of one signal.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct Stat {

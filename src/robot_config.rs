@@ -17,7 +17,9 @@ use endotwin_controller::NavigatorParams;
 use endotwin_hal::{CameraIntrinsics, MotorLimits};
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::{default_motor_limits, line_of, line_of_field, ScenarioError};
+use crate::scenario::{
+    default_motor_limits, fov_mask_into_roi, line_of, line_of_field, ScenarioError,
+};
 
 /// The whole robot configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -300,29 +302,6 @@ pub struct CameraConfigRobot {
     /// ROI never takes a pixel outside it. Unset: the whole image is scene.
     #[serde(default)]
     pub fov_mask_radius_frac: Option<f64>,
-}
-
-/// Hands the camera's field-of-view mask to the ROI (`controller.roi.fov_mask_radius_frac`):
-/// the camera declares it, the ROI applies it. A value set in the controller section too must
-/// agree. Errors are (field, message).
-pub fn fov_mask_into_roi(
-    camera: Option<f64>,
-    roi: &mut endotwin_controller::RoiParams,
-) -> Result<(), (String, String)> {
-    if let Some(frac) = camera {
-        endotwin_controller::roi::validate_fov_mask(frac)
-            .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
-        match roi.fov_mask_radius_frac {
-            Some(r) if r != frac => {
-                return Err((
-                    "controller.roi.fov_mask_radius_frac".into(),
-                    format!("{r} disagrees with camera.fov_mask_radius_frac = {frac} (the camera declares its field of view; leave the controller's unset)"),
-                ))
-            }
-            _ => roi.fov_mask_radius_frac = Some(frac),
-        }
-    }
-    Ok(())
 }
 
 fn default_fourcc() -> String {

@@ -19,6 +19,8 @@ use endotwin_sim::config::{
 use endotwin_sim::twin::TwinConfig;
 use serde::{Deserialize, Serialize};
 
+pub use crate::safety::SafetyConfig;
+
 /// Where the controller's depth comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -74,48 +76,6 @@ impl Default for GoalConfig {
     }
 }
 
-/// Limits the safety supervisor enforces; breaking one ends the run as a failure.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SafetyConfig {
-    /// Largest admissible wall contact force on any link (twin only), in newtons, as sustained
-    /// over `contact_force_window_s`.
-    pub max_contact_force_n: f64,
-    /// Window over which the contact force is averaged before the limit applies, in seconds
-    /// (0: every control step's value). The twin's per-step force is one 2 ms solver step's
-    /// impulse / dt: in steady contact it scatters by about +-0.7 N from frame to frame with
-    /// isolated single-frame spikes of twice the mean and no change of penetration; a force-limited
-    /// robot likewise acts on a filtered force signal.
-    pub contact_force_window_s: f64,
-    /// Largest admissible penetration into the wall (twin only), in metres.
-    pub max_penetration_m: f64,
-    /// Largest admissible total elastic energy, in joules.
-    pub max_elastic_energy_j: f64,
-    /// Seconds without a lumen after which the run stops safely.
-    pub lost_lumen_timeout_s: f64,
-    /// Largest insertion speed the supervisor sends, in m/s.
-    pub max_insertion_speed_m_s: f64,
-    /// Deflection range the supervisor keeps: |q1|, |q2| at most this, in radians.
-    pub max_deflection_rad: f64,
-    /// The supervisor's fault detection and responses.
-    pub supervisor: endotwin_controller::SupervisorParams,
-}
-
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        Self {
-            max_contact_force_n: 5.0,
-            contact_force_window_s: 0.1,
-            max_penetration_m: 0.002,
-            max_elastic_energy_j: 0.5,
-            lost_lumen_timeout_s: 10.0,
-            max_insertion_speed_m_s: 0.01,
-            max_deflection_rad: 2.0,
-            supervisor: endotwin_controller::SupervisorParams::default(),
-        }
-    }
-}
-
 /// Default motor limits: deflection pulleys +-2.5 rad at 1.5 rad/s; insertion 0..1.5 m at 30 mm/s.
 pub fn default_motor_limits() -> MotorLimits {
     MotorLimits {
@@ -123,6 +83,29 @@ pub fn default_motor_limits() -> MotorLimits {
         position_max: [2.5, 2.5, 1.5],
         velocity_max: [1.5, 1.5, 0.03],
     }
+}
+
+/// Hands the camera's field-of-view mask to the ROI (`controller.roi.fov_mask_radius_frac`):
+/// the camera declares it, the ROI applies it. A value set in the controller section too must
+/// agree. Errors are (field, message).
+pub fn fov_mask_into_roi(
+    camera: Option<f64>,
+    roi: &mut endotwin_controller::RoiParams,
+) -> Result<(), (String, String)> {
+    if let Some(frac) = camera {
+        endotwin_controller::roi::validate_fov_mask(frac)
+            .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
+        match roi.fov_mask_radius_frac {
+            Some(r) if r != frac => {
+                return Err((
+                    "controller.roi.fov_mask_radius_frac".into(),
+                    format!("{r} disagrees with camera.fov_mask_radius_frac = {frac} (the camera declares its field of view; leave the controller's unset)"),
+                ))
+            }
+            _ => roi.fov_mask_radius_frac = Some(frac),
+        }
+    }
+    Ok(())
 }
 
 /// A whole scenario.
@@ -409,7 +392,7 @@ impl Scenario {
         scenario
             .check(file)
             .map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
-        crate::robot_config::fov_mask_into_roi(
+        fov_mask_into_roi(
             scenario.twin.camera.fov_mask_radius_frac,
             &mut scenario.controller.roi,
         )
@@ -631,6 +614,16 @@ impl Scenario {
         ((1.0 / self.twin.camera.fps) / self.twin.physics.dt_s)
             .round()
             .max(1.0) as u32
+    }
+
+    /// The safety supervisor this scenario asks for (its `[safety]` limits on its motors).
+    pub fn supervisor(&self) -> endotwin_controller::supervisor::Supervisor {
+        self.safety.supervisor(&self.twin.motors)
+    }
+
+    /// The limits this scenario's supervisor enforces.
+    pub fn safety_limits(&self) -> endotwin_controller::supervisor::SafetyLimits {
+        self.safety.limits(&self.twin.motors)
     }
 
     /// The scenario as TOML.

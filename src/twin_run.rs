@@ -14,13 +14,13 @@ use anyhow::{Context, Result};
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::fbg::FbgShapeSensor;
 use endotwin_controller::shape::ElasticModel;
-use endotwin_controller::{roi, DepthError, DepthEstimator, DepthMap, Method, Navigator};
+use endotwin_controller::{DepthError, DepthEstimator, DepthMap, Method, Navigator};
 use endotwin_hal::{CameraFrame, Stamp};
 use endotwin_sim::twin::{CameraTruth, Twin};
 
 use crate::faults::FaultyPlant;
 use crate::guard::RunGuard;
-use crate::metrics::{Metrics, TelemetryStats};
+use crate::metrics::{deep_region_iou, Metrics, TelemetryStats};
 use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
 use crate::scenario::{DepthSource, Scenario};
 
@@ -241,21 +241,6 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
     )
 }
 
-/// Deep-region IoU of an estimated depth map against the truth (both through the ROI's
-/// deep-set rule, before the largest-component step).
-pub fn deep_region_iou(est: &DepthMap, truth_m: &[f32], fraction: f64) -> Option<f64> {
-    if est.values.len() != truth_m.len() {
-        return None;
-    }
-    let (a, b) = (
-        roi::deep_set(&est.values, fraction)?,
-        roi::deep_set(truth_m, fraction)?,
-    );
-    let inter = a.iter().zip(&b).filter(|(x, y)| **x && **y).count();
-    let union = a.iter().zip(&b).filter(|(x, y)| **x || **y).count();
-    (union > 0).then(|| inter as f64 / union as f64)
-}
-
 /// The result of a run: metrics plus where the files went.
 #[derive(Debug, Clone)]
 pub struct RunResult {
@@ -294,7 +279,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
     if let Some(t) = opts.panic_at_s {
         twin.panic_at(Stamp::ns_from_seconds(t));
     }
-    let mut supervisor = crate::safety::supervisor(&s);
+    let mut supervisor = s.supervisor();
     // Every ending writes the outputs: rows go to trace.csv as they are made.
     let mut guard = RunGuard::new(opts.out.as_deref(), TRACE_HEADER, &s.name)?;
     let dt_s = period_ns as f64 * 1e-9;

@@ -176,3 +176,58 @@ fn the_controller_reads_no_clock() {
     sources(&root.join("src"), &mut runner);
     assert!(!clock_reads(&runner).is_empty());
 }
+
+/// The root package's modules (`src/*.rs`) that import each other, outside their tests: each
+/// pair a circle. Settings go one way (scenario -> safety, faults; twin_run -> depth_eval,
+/// metrics), so a module can be read without the one that uses it.
+#[test]
+fn root_modules_import_one_way() {
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut uses = std::collections::BTreeMap::new();
+    for entry in std::fs::read_dir(&src).expect("src/") {
+        let path = entry.expect("entry").path();
+        let name = match path.file_stem().and_then(|s| s.to_str()) {
+            Some(n) if path.extension().is_some_and(|e| e == "rs") => n.to_string(),
+            _ => continue,
+        };
+        let text = std::fs::read_to_string(&path).expect("module text");
+        let body = text.split("#[cfg(test)]").next().unwrap_or_default();
+        let mut deps = std::collections::BTreeSet::new();
+        for (i, _) in body.match_indices("crate::") {
+            let rest = &body[i + "crate::".len()..];
+            let m: String = rest
+                .chars()
+                .take_while(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || *c == '_')
+                .collect();
+            if !m.is_empty() && m != name {
+                deps.insert(m);
+            }
+        }
+        for block in body.split("use crate::{").skip(1) {
+            let list = block.split('}').next().unwrap_or_default();
+            for item in list.split(',') {
+                if let Some((m, _)) = item.trim().split_once("::") {
+                    deps.insert(m.trim().to_string());
+                }
+            }
+        }
+        uses.insert(name, deps);
+    }
+    // Not yet broken (issue 23): the experiment and its plots.
+    let known = [("experiment", "plots")];
+    let mut circles = vec![];
+    for (a, deps) in &uses {
+        for b in deps {
+            if a < b
+                && uses.get(b).is_some_and(|d| d.contains(a))
+                && !known.contains(&(a.as_str(), b.as_str()))
+            {
+                circles.push(format!("{a} <-> {b}"));
+            }
+        }
+    }
+    assert!(
+        circles.is_empty(),
+        "modules importing each other: {circles:?}"
+    );
+}

@@ -129,7 +129,7 @@ fn closed_loop(
         time_limit_ns: Stamp::ns_from_seconds(RUN_S),
         limits: s.twin.motors.clone(),
     };
-    let mut supervisor = endotwin::safety::supervisor(s);
+    let mut supervisor = s.supervisor();
     let mut recs = Vec::new();
     let summary = run_loop_supervised(&mut twin, &mut nav, &cfg, &mut supervisor, |tw, r| {
         let t = &r.step.telemetry;

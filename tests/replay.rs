@@ -31,7 +31,7 @@ fn record(s: &Scenario, dir: &Path, log: &Path) -> Vec<[f64; 3]> {
         time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s),
         limits: s.twin.motors.clone(),
     };
-    let mut supervisor = endotwin::safety::supervisor(s);
+    let mut supervisor = s.supervisor();
     let mut out = BufWriter::new(std::fs::File::create(log).unwrap());
     let mut commands = Vec::new();
     run_loop_supervised(&mut twin, &mut nav, &cfg, &mut supervisor, |_, r| {
