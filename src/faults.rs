@@ -295,54 +295,6 @@ impl FaultsConfig {
     }
 }
 
-/// Comments for `scenario defaults` of the `[faults]` fields.
-pub fn field_doc(path: &str) -> Option<&'static str> {
-    let rest = path.strip_prefix("faults")?;
-    if rest.is_empty() {
-        return Some("Fault injection (all off by default). Each fault: start_s, duration_s (0 = off), rate_per_s (0 = one episode; > 0 = random onsets from the stream faults.<name>).");
-    }
-    let rest = rest.strip_prefix('.')?;
-    let (table, field) = match rest.split_once('.') {
-        Some((t, f)) => (t, Some(f)),
-        None => (rest, None),
-    };
-    Some(match (table, field) {
-        ("camera_drop", None) => "Camera frames that never arrive.",
-        ("camera_freeze", None) => "The camera re-delivers its last image with new stamps.",
-        ("camera_blackout", None) => "Black images.",
-        ("camera_saturation", None) => "Specular glare: a saturated disc over part of the image.",
-        ("fbg_dropout", None) => "FBG gratings without a peak (NaN, invalid).",
-        ("fbg_noise", None) => "A burst of FBG wavelength noise.",
-        ("fbg_drift", None) => "Common-mode temperature drift of the fibre.",
-        ("fbg_non_finite", None) => "NaN / infinite wavelengths flagged valid (a corrupt driver).",
-        ("motor_stall", None) => "A motor that does not follow its command (the twin blocks it).",
-        ("wheel_slip", None) => "Insertion wheels losing grip (the twin reduces mu N).",
-        ("encoder_glitch", None) => "Encoder readings that jump or are non-finite.",
-        ("command_latency", None) => "Commands reaching the motors late.",
-        (_, Some("start_s")) => "Onset of the first (or only) episode, simulated s.",
-        (_, Some("duration_s")) => "Length of each episode, s (0 = off).",
-        (_, Some("rate_per_s")) => {
-            "Random onsets per second from start_s on (0 = one episode at start_s)."
-        }
-        ("camera_drop", Some("probability")) => {
-            "Probability that a frame due in an episode is lost."
-        }
-        ("camera_saturation", Some("fraction")) => "Fraction of the image area saturated.",
-        ("fbg_dropout", Some("fraction")) => "Fraction of the gratings lost in each sample.",
-        ("fbg_noise", Some("noise_pm")) => "Added white noise (std), pm.",
-        ("fbg_drift", Some("pm_per_s")) => "Drift rate on every grating, pm/s (about 10 pm per K).",
-        ("fbg_non_finite", Some("probability")) => "Probability per sample.",
-        ("motor_stall", Some("axis")) => "Axis: 1 (q1), 2 (q2) or 3 (insertion).",
-        ("wheel_slip", Some("grip")) => "Remaining grip, fraction of the configured mu N.",
-        ("encoder_glitch", Some("axis")) => "Axis: 1, 2 or 3.",
-        ("encoder_glitch", Some("probability")) => "Probability per reading in an episode.",
-        ("encoder_glitch", Some("jump")) => "Size of a jump, rad (m for axis 3).",
-        ("encoder_glitch", Some("non_finite")) => "Glitches read NaN / infinity instead of a jump.",
-        ("command_latency", Some("latency_s")) => "Extra delay of every command, s.",
-        _ => return None,
-    })
-}
-
 /// Physical fault hooks a plant may offer (the twin does). The defaults do nothing and
 /// return `false`: the wrapper then emulates what it can.
 pub trait FaultHooks {
@@ -683,6 +635,7 @@ impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::field_docs::field_doc;
 
     #[test]
     fn schedules_are_seeded_and_bounded() {

@@ -3,7 +3,8 @@
 //! The root package binds the twin (`endotwin-sim`) or the robot's drivers to the controller
 //! (`endotwin-controller`) through the hardware contracts (`endotwin-hal`):
 //!
-//! * [`scenario`]: typed, validated scenario files.
+//! * [`scenario`]: typed, validated scenario files; [`field_docs`]: the one-line doc of every
+//!   scenario field (`endotwin scenario defaults`).
 //! * [`runner`]: the deterministic fixed-step loop over any [`runner::Plant`].
 //! * [`twin_run`]: one navigation run in the twin (`endotwin run`): trace and metrics.
 //! * [`metrics`]: the run's `metrics.json`.
@@ -33,6 +34,7 @@ pub mod env;
 pub mod experiment;
 pub mod fault_table;
 pub mod faults;
+pub mod field_docs;
 pub mod guard;
 pub mod loop_profile;
 pub mod metrics;
