@@ -75,11 +75,11 @@ macro_rules! fault {
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(default, deny_unknown_fields)]
         pub struct $name {
-            /// Onset of the first (or only) episode, simulated seconds.
+            #[doc = doc_of!("faults.*.start_s")]
             pub start_s: f64,
-            /// Length of each episode, s (0 = this fault is off).
+            #[doc = doc_of!("faults.*.duration_s")]
             pub duration_s: f64,
-            /// Random onsets per second from `start_s` on (0 = one episode at `start_s`).
+            #[doc = doc_of!("faults.*.rate_per_s")]
             pub rate_per_s: f64,
             $($(#[$fm])* pub $f: $t,)*
         }
@@ -98,87 +98,117 @@ macro_rules! fault {
 }
 
 fault!(
-    /// Camera frames that never arrive.
-    CameraDrop { /// Probability that a frame due during an episode is lost.
-    probability: f64 = 1.0 });
+    #[doc = doc_of!("faults.camera_drop")]
+    CameraDrop {
+        #[doc = doc_of!("faults.camera_drop.probability")]
+        probability: f64 = 1.0,
+    }
+);
 fault!(
-    /// The camera re-delivers its last image (with new stamps).
-    CameraFreeze {});
+    #[doc = doc_of!("faults.camera_freeze")]
+    CameraFreeze {}
+);
 fault!(
-    /// The image goes black (light source or cable failure).
-    CameraBlackout {});
+    #[doc = doc_of!("faults.camera_blackout")]
+    CameraBlackout {}
+);
 fault!(
-    /// Specular glare: a saturated disc over part of the image.
-    CameraSaturation { /// Fraction of the image area saturated.
-    fraction: f64 = 0.9 });
+    #[doc = doc_of!("faults.camera_saturation")]
+    CameraSaturation {
+        #[doc = doc_of!("faults.camera_saturation.fraction")]
+        fraction: f64 = 0.9,
+    }
+);
 fault!(
-    /// Gratings whose peaks the interrogator does not find (NaN wavelength, invalid).
-    FbgDropout { /// Fraction of the gratings lost in each sample.
-    fraction: f64 = 0.3 });
+    #[doc = doc_of!("faults.fbg_dropout")]
+    FbgDropout {
+        #[doc = doc_of!("faults.fbg_dropout.fraction")]
+        fraction: f64 = 0.3,
+    }
+);
 fault!(
-    /// A burst of wavelength noise.
-    FbgNoise { /// Added white noise, standard deviation in pm.
-    noise_pm: f64 = 60.0 });
+    #[doc = doc_of!("faults.fbg_noise")]
+    FbgNoise {
+        #[doc = doc_of!("faults.fbg_noise.noise_pm")]
+        noise_pm: f64 = 60.0,
+    }
+);
 fault!(
-    /// A common-mode temperature drift of the fibre (accumulates during the episodes).
-    FbgDrift { /// Wavelength drift rate on every grating, pm/s (about 10 pm per kelvin).
-    pm_per_s: f64 = 40.0 });
+    #[doc = doc_of!("faults.fbg_drift")]
+    FbgDrift {
+        #[doc = doc_of!("faults.fbg_drift.pm_per_s")]
+        pm_per_s: f64 = 40.0,
+    }
+);
 fault!(
-    /// Wavelengths reported as NaN or infinite while flagged valid (a corrupt driver).
-    FbgNonFinite { /// Probability per sample.
-    probability: f64 = 0.3 });
+    #[doc = doc_of!("faults.fbg_non_finite")]
+    FbgNonFinite {
+        #[doc = doc_of!("faults.fbg_non_finite.probability")]
+        probability: f64 = 0.3,
+    }
+);
 fault!(
-    /// A motor that does not follow its command.
-    MotorStall { /// The axis: 1 (q1), 2 (q2) or 3 (insertion).
-    axis: u8 = 3 });
+    #[doc = doc_of!("faults.motor_stall")]
+    MotorStall {
+        #[doc = doc_of!("faults.motor_stall.axis")]
+        axis: u8 = 3,
+    }
+);
 fault!(
-    /// The insertion wheels lose grip on the shaft.
-    WheelSlip { /// Remaining grip, fraction of the configured mu N.
-    grip: f64 = 0.0 });
+    #[doc = doc_of!("faults.wheel_slip")]
+    WheelSlip {
+        #[doc = doc_of!("faults.wheel_slip.grip")]
+        grip: f64 = 0.0,
+    }
+);
 fault!(
-/// Encoder readings that jump (or are non-finite).
-EncoderGlitch {
-    /// The axis: 1, 2 or 3.
-    axis: u8 = 3,
-    /// Probability per reading during an episode.
-    probability: f64 = 0.3,
-    /// Size of a jump (rad, or m for axis 3).
-    jump: f64 = 0.05,
-    /// Glitches read NaN / infinity instead of a jump.
-    non_finite: bool = false,
-});
+    #[doc = doc_of!("faults.encoder_glitch")]
+    EncoderGlitch {
+        #[doc = doc_of!("faults.encoder_glitch.axis")]
+        axis: u8 = 3,
+        #[doc = doc_of!("faults.encoder_glitch.probability")]
+        probability: f64 = 0.3,
+        #[doc = doc_of!("faults.encoder_glitch.jump")]
+        jump: f64 = 0.05,
+        #[doc = doc_of!("faults.encoder_glitch.non_finite")]
+        non_finite: bool = false,
+    }
+);
 fault!(
-    /// Commands reach the motors late.
-    CommandLatency { /// Extra delay of every command, s.
-    latency_s: f64 = 0.2 });
+    #[doc = doc_of!("faults.command_latency")]
+    CommandLatency {
+        #[doc = doc_of!("faults.command_latency.latency_s")]
+        latency_s: f64 = 0.2,
+    }
+);
 
-/// The scenario's `[faults]` section: every fault off by default.
+#[doc = doc_of!("faults")]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FaultsConfig {
-    /// Lost camera frames.
+    #[doc = doc_of!("faults.camera_drop")]
     pub camera_drop: CameraDrop,
-    /// Frozen camera.
+    #[doc = doc_of!("faults.camera_freeze")]
     pub camera_freeze: CameraFreeze,
-    /// Black images.
+    #[doc = doc_of!("faults.camera_blackout")]
     pub camera_blackout: CameraBlackout,
-    /// Specular saturation.
+    #[doc = doc_of!("faults.camera_saturation")]
     pub camera_saturation: CameraSaturation,
-    /// FBG grating dropouts.
+    #[doc = doc_of!("faults.fbg_dropout")]
     pub fbg_dropout: FbgDropout,
-    /// FBG noise bursts.
+    #[doc = doc_of!("faults.fbg_noise")]
     pub fbg_noise: FbgNoise,
-    /// FBG temperature drift.
+    #[doc = doc_of!("faults.fbg_drift")]
     pub fbg_drift: FbgDrift,
-    /// Non-finite FBG wavelengths.
+    #[doc = doc_of!("faults.fbg_non_finite")]
     pub fbg_non_finite: FbgNonFinite,
-    /// Motor stall.
+    #[doc = doc_of!("faults.motor_stall")]
     pub motor_stall: MotorStall,
-    /// Wheel slip.
+    #[doc = doc_of!("faults.wheel_slip")]
     pub wheel_slip: WheelSlip,
-    /// Encoder glitches.
+    #[doc = doc_of!("faults.encoder_glitch")]
     pub encoder_glitch: EncoderGlitch,
-    /// Command latency.
+    #[doc = doc_of!("faults.command_latency")]
     pub command_latency: CommandLatency,
 }
 

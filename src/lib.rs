@@ -25,6 +25,10 @@
 
 #![warn(missing_docs)]
 
+// First: its `doc_of!` documents the config structs of the modules below.
+#[macro_use]
+pub mod field_docs;
+
 pub mod bench;
 pub mod blind;
 pub mod data;
@@ -34,7 +38,6 @@ pub mod env;
 pub mod experiment;
 pub mod fault_table;
 pub mod faults;
-pub mod field_docs;
 pub mod guard;
 pub mod loop_profile;
 pub mod metrics;

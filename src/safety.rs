@@ -6,30 +6,29 @@ use endotwin_controller::supervisor::{SafetyLimits, Supervisor};
 use endotwin_hal::MotorLimits;
 use serde::{Deserialize, Serialize};
 
-/// Limits the safety supervisor enforces; breaking one ends the run as a failure.
+#[doc = doc_of!("safety")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Largest admissible wall contact force on any link (twin only), in newtons, as sustained
-    /// over `contact_force_window_s`.
+    #[doc = doc_of!("safety.max_contact_force_n")]
     pub max_contact_force_n: f64,
-    /// Window over which the contact force is averaged before the limit applies, in seconds
-    /// (0: every control step's value). The twin's per-step force is one 2 ms solver step's
-    /// impulse / dt: in steady contact it scatters by about +-0.7 N from frame to frame with
-    /// isolated single-frame spikes of twice the mean and no change of penetration; a force-limited
-    /// robot likewise acts on a filtered force signal.
+    #[doc = doc_of!("safety.contact_force_window_s")]
+    // Why a window: the twin's per-step force is one 2 ms solver step's impulse / dt; in
+    // steady contact it scatters by about +-0.7 N from frame to frame with isolated
+    // single-frame spikes of twice the mean and no change of penetration, and a force-limited
+    // robot likewise acts on a filtered force signal.
     pub contact_force_window_s: f64,
-    /// Largest admissible penetration into the wall (twin only), in metres.
+    #[doc = doc_of!("safety.max_penetration_m")]
     pub max_penetration_m: f64,
-    /// Largest admissible total elastic energy, in joules.
+    #[doc = doc_of!("safety.max_elastic_energy_j")]
     pub max_elastic_energy_j: f64,
-    /// Seconds without a lumen after which the run stops safely.
+    #[doc = doc_of!("safety.lost_lumen_timeout_s")]
     pub lost_lumen_timeout_s: f64,
-    /// Largest insertion speed the supervisor sends, in m/s.
+    #[doc = doc_of!("safety.max_insertion_speed_m_s")]
     pub max_insertion_speed_m_s: f64,
-    /// Deflection range the supervisor keeps: |q1|, |q2| at most this, in radians.
+    #[doc = doc_of!("safety.max_deflection_rad")]
     pub max_deflection_rad: f64,
-    /// The supervisor's fault detection and responses.
+    #[doc = doc_of!("safety.supervisor")]
     pub supervisor: endotwin_controller::SupervisorParams,
 }
 

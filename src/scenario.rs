@@ -34,15 +34,16 @@ pub enum DepthSource {
     Shading,
 }
 
-/// Depth estimation settings.
+#[doc = doc_of!("depth")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DepthConfig {
-    /// `vden`, `shading` or `oracle`.
+    #[doc = doc_of!("depth.source")]
     pub source: DepthSource,
-    /// Path of the ONNX model (relative to the repository root or absolute).
+    #[doc = doc_of!("depth.model")]
+    /// Relative paths are resolved against the repository root.
     pub model: PathBuf,
-    /// ONNX Runtime intra-op threads.
+    #[doc = doc_of!("depth.threads")]
     pub threads: u32,
 }
 
@@ -56,14 +57,14 @@ impl Default for DepthConfig {
     }
 }
 
-/// When a run has succeeded.
+#[doc = doc_of!("goal")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GoalConfig {
-    /// Arc length along the phantom's centreline the tip must reach, in metres. When absent,
-    /// the phantom's own goal (its far end, or the caecum in Task 3).
+    #[doc = doc_of!("goal.progress_m")]
+    /// The phantom's own goal is its far end, or the caecum in Task 3.
     pub progress_m: Option<f64>,
-    /// Time limit of the run in simulated seconds.
+    #[doc = doc_of!("goal.time_limit_s")]
     pub time_limit_s: f64,
 }
 
@@ -118,24 +119,24 @@ pub fn fov_mask_into_roi(
 /// `#[derive]` with `#[serde(default, deny_unknown_fields)]` would on the flat struct.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
-    /// A short name for outputs.
+    #[doc = doc_of!("name")]
     pub name: String,
-    /// Seed of the scenario's one random generator (every random draw derives from it).
+    #[doc = doc_of!("seed")]
     pub seed: u64,
-    /// Success criterion and time limit.
+    #[doc = doc_of!("goal")]
     pub goal: GoalConfig,
-    /// Safety supervisor limits.
+    #[doc = doc_of!("safety")]
     pub safety: SafetyConfig,
     /// The twin: phantom, endoscope body, drives, physics, tissue, camera, lights, FBG fibre
     /// and motor limits (the tables `[phantom]` ... `[motors]`).
     pub twin: TwinConfig,
-    /// Controller parameters (the paper's defaults).
+    #[doc = doc_of!("controller")]
     pub controller: NavigatorParams,
-    /// The controller's FBG shape sensing (filter and reconstruction).
+    #[doc = doc_of!("shape_sensing")]
     pub shape_sensing: FbgFilterParams,
-    /// Depth source.
+    #[doc = doc_of!("depth")]
     pub depth: DepthConfig,
-    /// Fault injection (all off by default).
+    #[doc = doc_of!("faults")]
     pub faults: crate::faults::FaultsConfig,
 }
 
@@ -666,7 +667,11 @@ impl Scenario {
                     out.push_str("# Initial image Jacobian guess [[du/dq1, du/dq2, du/dq3], [dv/dq1, ...]] in image half-widths per\n# second at full motor speed; absent = zero weights and exploration.\n# initial_jacobian = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]\n");
                 }
                 if path == "goal.time_limit_s" {
-                    out.push_str("# Arc length (m) along the centreline to reach; default: the phantom's own goal.\n# progress_m = 1.0\n");
+                    // progress_m is unset by default, so not written: shown as an example.
+                    out.push_str(&format!(
+                        "# {}\n# progress_m = 1.0\n",
+                        doc_of!("goal.progress_m")
+                    ));
                 }
             }
             out.push_str(line);
