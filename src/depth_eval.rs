@@ -7,7 +7,7 @@
 //! frame:
 //!
 //! * deep-region IoU between the estimated and the true deepest-5 % sets
-//!   ([`crate::twin_run::deep_region_iou`]);
+//!   ([`crate::metrics::deep_region_iou`]);
 //! * AbsRel and delta < 1.25 of the estimate after least-squares scale-and-shift alignment to
 //!   the true ray distance;
 //! * the centroid error: the distance in pixels between the ROI centroid p found in the
@@ -27,8 +27,8 @@ use endotwin_sim::render::Renderer;
 use endotwin_sim::rng::SimRng;
 use serde::Serialize;
 
+use crate::metrics::deep_region_iou;
 use crate::scenario::Scenario;
-use crate::twin_run::deep_region_iou;
 
 /// Seed of the evaluation poses and sensor noise (training used 101 and 102, the Python
 /// held-out sets 901 and 902).
@@ -199,19 +199,19 @@ pub fn eval_task(
     est: &mut dyn DepthEstimator,
     opts: &EvalOptions,
 ) -> Result<TaskEval> {
-    let phantom = Phantom::from_config(&s.phantom, base_dir)
+    let phantom = Phantom::from_config(&s.twin.phantom, base_dir)
         .with_context(|| format!("loading the phantom of {task}"))?;
     let root = SimRng::new(EVAL_SEED);
     let mut pose_rng = root.fork("depth_eval.poses");
     let mut noise_rng = root.fork("camera.noise");
     let poses =
         endotwin_sim::dataset::centreline_poses(&phantom, opts.frames, Some(&mut pose_rng))?;
-    let mut renderer = Renderer::new(&phantom, &s.camera, &s.lights)?;
+    let mut renderer = Renderer::new(&phantom, &s.twin.camera, &s.twin.lights)?;
     let params = &s.controller.roi;
     let (mut ious, mut absrels, mut deltas, mut cerr) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut depth_s, mut roi_s, mut mismatch) = (0.0, 0.0, 0usize);
-    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.camera.fps.max(1e-6));
+    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.twin.camera.fps.max(1e-6));
     for (i, pose) in poses.iter().enumerate() {
         let f = renderer.render(
             &pose.world_from_camera,

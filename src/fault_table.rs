@@ -187,7 +187,7 @@ pub fn run_row(
     t: &TableConfig,
 ) -> Result<FaultRow> {
     let mut s = base.clone();
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + t.advance_m);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + t.advance_m);
     s.goal.time_limit_s = t.time_limit_s;
     s.faults = faults_with(fault, t.onset_s, t.duration_s);
     let r = run_scenario(&s, base_dir, &RunOptions::default())
@@ -200,7 +200,7 @@ pub fn run_row(
     } else {
         Outcome::Failed
     };
-    let lim = crate::safety::limits(&s);
+    let lim = s.safety_limits();
     let dt = s.control_period_ns() as f64 * 1e-9;
     let mut rdr = csv::Reader::from_reader(r.trace.as_bytes());
     let h = rdr.headers()?.clone();

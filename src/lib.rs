@@ -3,7 +3,8 @@
 //! The root package binds the twin (`endotwin-sim`) or the robot's drivers to the controller
 //! (`endotwin-controller`) through the hardware contracts (`endotwin-hal`):
 //!
-//! * [`scenario`]: typed, validated scenario files.
+//! * [`scenario`]: typed, validated scenario files; [`field_docs`]: the one-line doc of every
+//!   scenario field (`endotwin scenario defaults`).
 //! * [`runner`]: the deterministic fixed-step loop over any [`runner::Plant`].
 //! * [`twin_run`]: one navigation run in the twin (`endotwin run`): trace and metrics.
 //! * [`metrics`]: the run's `metrics.json`.
@@ -23,6 +24,10 @@
 //! * [`guard`]: outputs flushed on every ending (success, failure, error, panic, Ctrl-C).
 
 #![warn(missing_docs)]
+
+// First: its `doc_of!` documents the config structs of the modules below.
+#[macro_use]
+pub mod field_docs;
 
 pub mod bench;
 pub mod blind;

@@ -18,9 +18,10 @@ use endotwin_hal::{
 use endotwin_sim::twin::{Twin, TwinError};
 use serde::Serialize;
 
+use crate::metrics::deep_region_iou;
 use crate::runner::{run_loop, Flow, LoopConfig, Plant, PlantError};
 use crate::scenario::Scenario;
-use crate::twin_run::{build_with, deep_region_iou, trace_row};
+use crate::twin_run::{build_with, trace_row};
 
 /// Accumulated wall seconds per stage.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -150,7 +151,7 @@ pub fn profile(s: &Scenario, base_dir: &Path) -> Result<Profile> {
     let cfg = LoopConfig {
         period_ns: s.control_period_ns(),
         time_limit_ns: Stamp::ns_from_seconds(s.goal.time_limit_s),
-        limits: s.motors.clone(),
+        limits: s.twin.motors.clone(),
     };
     let mut plant = TimedTwin {
         twin,

@@ -3,45 +3,63 @@
 //! robot as in the twin; see `endotwin_controller::supervisor`).
 
 use endotwin_controller::supervisor::{SafetyLimits, Supervisor};
+use endotwin_hal::MotorLimits;
+use serde::{Deserialize, Serialize};
 
-use crate::scenario::Scenario;
-
-/// The supervisor a scenario asks for.
-pub fn supervisor(s: &Scenario) -> Supervisor {
-    Supervisor::new(s.safety.supervisor.clone(), limits(s))
+#[doc = doc_of!("safety")]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SafetyConfig {
+    #[doc = doc_of!("safety.max_contact_force_n")]
+    pub max_contact_force_n: f64,
+    #[doc = doc_of!("safety.contact_force_window_s")]
+    // Why a window: the twin's per-step force is one 2 ms solver step's impulse / dt; in
+    // steady contact it scatters by about +-0.7 N from frame to frame with isolated
+    // single-frame spikes of twice the mean and no change of penetration, and a force-limited
+    // robot likewise acts on a filtered force signal.
+    pub contact_force_window_s: f64,
+    #[doc = doc_of!("safety.max_penetration_m")]
+    pub max_penetration_m: f64,
+    #[doc = doc_of!("safety.max_elastic_energy_j")]
+    pub max_elastic_energy_j: f64,
+    #[doc = doc_of!("safety.lost_lumen_timeout_s")]
+    pub lost_lumen_timeout_s: f64,
+    #[doc = doc_of!("safety.max_insertion_speed_m_s")]
+    pub max_insertion_speed_m_s: f64,
+    #[doc = doc_of!("safety.max_deflection_rad")]
+    pub max_deflection_rad: f64,
+    #[doc = doc_of!("safety.supervisor")]
+    pub supervisor: endotwin_controller::SupervisorParams,
 }
 
-/// The limits a scenario's supervisor enforces.
-pub fn limits(s: &Scenario) -> SafetyLimits {
-    SafetyLimits {
-        max_insertion_speed_m_s: s.safety.max_insertion_speed_m_s,
-        max_deflection_rad: s.safety.max_deflection_rad,
-        max_elastic_energy_j: s.safety.max_elastic_energy_j,
-        motors: s.motors.clone(),
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            max_contact_force_n: 5.0,
+            contact_force_window_s: 0.1,
+            max_penetration_m: 0.002,
+            max_elastic_energy_j: 0.5,
+            lost_lumen_timeout_s: 10.0,
+            max_insertion_speed_m_s: 0.01,
+            max_deflection_rad: 2.0,
+            supervisor: endotwin_controller::SupervisorParams::default(),
+        }
     }
 }
 
-/// Comments for `scenario defaults` of the `[safety.supervisor]` fields.
-pub fn field_doc(path: &str) -> Option<&'static str> {
-    Some(match path.strip_prefix("safety.supervisor")? {
-        "" => "Supervisor fault detection and responses (see endotwin_controller::supervisor).",
-        ".vision_hold_s" => "Seconds on the navigator's prediction without a usable frame before the motors are held.",
-        ".degraded_insertion_scale" => "Insertion speed factor while degraded (dropped frames, glitches, lagging axis).",
-        ".lost_retract_after_s" => "Seconds without a lumen (camera working) before retracting to re-search.",
-        ".retract_speed_m_s" => "Retraction speed while re-searching, m/s.",
-        ".retract_distance_m" => "Longest retraction per lost-lumen episode, m.",
-        ".blackout_mean_grey" => "A frame darker than this mean grey level (0..255) is a blackout.",
-        ".saturated_fraction" => "A frame with more saturated pixels than this fraction is glare.",
-        ".frozen_motion" => "An identical frame after the motors moved more than this (rad or m) is frozen.",
-        ".fbg_min_valid_fraction" => "FBG samples with fewer valid gratings than this fraction are dropped.",
-        ".fbg_jump_pm" => "FBG samples whose median change from the sample before exceeds this (pm, plus the rate term) are dropped.",
-        ".fbg_jump_rate_pm_s" => "Change per second of gap between FBG samples admitted by the jump test, pm/s.",
-        ".fbg_drift_pm" => "Common-mode FBG shift (pm) reported as temperature drift.",
-        ".stall_detect_s" => "An axis commanded but not moving this long has stalled: halt, s.",
-        ".lag_detect_s" => "An axis lagging its command this long slows insertion (latency), s.",
-        ".encoder_jump_factor" => "Position jumps above this multiple of (speed limit x period) + 1e-3 are glitches.",
-        ".motor_timeout_s" => "Seconds without a plausible motor reading before halting.",
-        ".energy_slow_fraction" => "Above this fraction of the energy limit, insertion stops.",
-        _ => return None,
-    })
+impl SafetyConfig {
+    /// The supervisor these settings ask for, on motors with these limits.
+    pub fn supervisor(&self, motors: &MotorLimits) -> Supervisor {
+        Supervisor::new(self.supervisor.clone(), self.limits(motors))
+    }
+
+    /// The limits the supervisor enforces, on motors with these limits.
+    pub fn limits(&self, motors: &MotorLimits) -> SafetyLimits {
+        SafetyLimits {
+            max_insertion_speed_m_s: self.max_insertion_speed_m_s,
+            max_deflection_rad: self.max_deflection_rad,
+            max_elastic_energy_j: self.max_elastic_energy_j,
+            motors: motors.clone(),
+        }
+    }
 }

@@ -16,7 +16,10 @@ use endotwin_sim::config::{
     CameraConfig, EndoscopeConfig, FibreConfig, LightConfig, PhantomConfig, PhysicsConfig,
     TendonConfig, TissueConfig, WheelConfig,
 };
+use endotwin_sim::twin::TwinConfig;
 use serde::{Deserialize, Serialize};
+
+pub use crate::safety::SafetyConfig;
 
 /// Where the controller's depth comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -31,15 +34,16 @@ pub enum DepthSource {
     Shading,
 }
 
-/// Depth estimation settings.
+#[doc = doc_of!("depth")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DepthConfig {
-    /// `vden`, `shading` or `oracle`.
+    #[doc = doc_of!("depth.source")]
     pub source: DepthSource,
-    /// Path of the ONNX model (relative to the repository root or absolute).
+    #[doc = doc_of!("depth.model")]
+    /// Relative paths are resolved against the repository root.
     pub model: PathBuf,
-    /// ONNX Runtime intra-op threads.
+    #[doc = doc_of!("depth.threads")]
     pub threads: u32,
 }
 
@@ -53,14 +57,14 @@ impl Default for DepthConfig {
     }
 }
 
-/// When a run has succeeded.
+#[doc = doc_of!("goal")]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GoalConfig {
-    /// Arc length along the phantom's centreline the tip must reach, in metres. When absent,
-    /// the phantom's own goal (its far end, or the caecum in Task 3).
+    #[doc = doc_of!("goal.progress_m")]
+    /// The phantom's own goal is its far end, or the caecum in Task 3.
     pub progress_m: Option<f64>,
-    /// Time limit of the run in simulated seconds.
+    #[doc = doc_of!("goal.time_limit_s")]
     pub time_limit_s: f64,
 }
 
@@ -69,48 +73,6 @@ impl Default for GoalConfig {
         Self {
             progress_m: None,
             time_limit_s: 600.0,
-        }
-    }
-}
-
-/// Limits the safety supervisor enforces; breaking one ends the run as a failure.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SafetyConfig {
-    /// Largest admissible wall contact force on any link (twin only), in newtons, as sustained
-    /// over `contact_force_window_s`.
-    pub max_contact_force_n: f64,
-    /// Window over which the contact force is averaged before the limit applies, in seconds
-    /// (0: every control step's value). The twin's per-step force is one 2 ms solver step's
-    /// impulse / dt: in steady contact it scatters by about +-0.7 N from frame to frame with
-    /// isolated single-frame spikes of twice the mean and no change of penetration; a force-limited
-    /// robot likewise acts on a filtered force signal.
-    pub contact_force_window_s: f64,
-    /// Largest admissible penetration into the wall (twin only), in metres.
-    pub max_penetration_m: f64,
-    /// Largest admissible total elastic energy, in joules.
-    pub max_elastic_energy_j: f64,
-    /// Seconds without a lumen after which the run stops safely.
-    pub lost_lumen_timeout_s: f64,
-    /// Largest insertion speed the supervisor sends, in m/s.
-    pub max_insertion_speed_m_s: f64,
-    /// Deflection range the supervisor keeps: |q1|, |q2| at most this, in radians.
-    pub max_deflection_rad: f64,
-    /// The supervisor's fault detection and responses.
-    pub supervisor: endotwin_controller::SupervisorParams,
-}
-
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        Self {
-            max_contact_force_n: 5.0,
-            contact_force_window_s: 0.1,
-            max_penetration_m: 0.002,
-            max_elastic_energy_j: 0.5,
-            lost_lumen_timeout_s: 10.0,
-            max_insertion_speed_m_s: 0.01,
-            max_deflection_rad: 2.0,
-            supervisor: endotwin_controller::SupervisorParams::default(),
         }
     }
 }
@@ -124,46 +86,74 @@ pub fn default_motor_limits() -> MotorLimits {
     }
 }
 
+/// Hands the camera's field-of-view mask to the ROI (`controller.roi.fov_mask_radius_frac`):
+/// the camera declares it, the ROI applies it. A value set in the controller section too must
+/// agree. Errors are (field, message).
+pub fn fov_mask_into_roi(
+    camera: Option<f64>,
+    roi: &mut endotwin_controller::RoiParams,
+) -> Result<(), (String, String)> {
+    if let Some(frac) = camera {
+        endotwin_controller::roi::validate_fov_mask(frac)
+            .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
+        match roi.fov_mask_radius_frac {
+            Some(r) if r != frac => {
+                return Err((
+                    "controller.roi.fov_mask_radius_frac".into(),
+                    format!("{r} disagrees with camera.fov_mask_radius_frac = {frac} (the camera declares its field of view; leave the controller's unset)"),
+                ))
+            }
+            _ => roi.fov_mask_radius_frac = Some(frac),
+        }
+    }
+    Ok(())
+}
+
 /// A whole scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+///
+/// The twin's sections ([`TwinConfig`]: phantom, endoscope, tendons, wheels, physics, tissue,
+/// camera, lights, fbg, motors) are held once, in [`Scenario::twin`], and are read from and
+/// written to top-level tables of the same names as the other sections: a scenario file is
+/// flat, `twin` is not a table of its own. Serde's `flatten` would lose `deny_unknown_fields`
+/// and the field paths of errors, so the (de)serialisation is written out below; it behaves as
+/// `#[derive]` with `#[serde(default, deny_unknown_fields)]` would on the flat struct.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
-    /// A short name for outputs.
+    #[doc = doc_of!("name")]
     pub name: String,
-    /// Seed of the scenario's one random generator (every random draw derives from it).
+    #[doc = doc_of!("seed")]
     pub seed: u64,
-    /// Success criterion and time limit.
+    #[doc = doc_of!("goal")]
     pub goal: GoalConfig,
-    /// Safety supervisor limits.
+    #[doc = doc_of!("safety")]
     pub safety: SafetyConfig,
-    /// The phantom.
-    pub phantom: PhantomConfig,
-    /// The endoscope's body.
-    pub endoscope: EndoscopeConfig,
-    /// The tendon drive (q1, q2).
-    pub tendons: TendonConfig,
-    /// The friction-wheel insertion drive (q3).
-    pub wheels: WheelConfig,
-    /// Physics integration and contact.
-    pub physics: PhysicsConfig,
-    /// The phantom's tissue mechanics (rigid, or a compliant wall on a mobile colon).
-    pub tissue: TissueConfig,
-    /// The tip camera (its `fps` is the control rate).
-    pub camera: CameraConfig,
-    /// The tip lights.
-    pub lights: LightConfig,
-    /// The FBG fibre.
-    pub fbg: FibreConfig,
-    /// Motor position and speed limits.
-    pub motors: MotorLimits,
-    /// Controller parameters (the paper's defaults).
+    /// The twin: phantom, endoscope body, drives, physics, tissue, camera, lights, FBG fibre
+    /// and motor limits (the tables `[phantom]` ... `[motors]`).
+    pub twin: TwinConfig,
+    #[doc = doc_of!("controller")]
     pub controller: NavigatorParams,
-    /// The controller's FBG shape sensing (filter and reconstruction).
+    #[doc = doc_of!("shape_sensing")]
     pub shape_sensing: FbgFilterParams,
-    /// Depth source.
+    #[doc = doc_of!("depth")]
     pub depth: DepthConfig,
-    /// Fault injection (all off by default).
+    #[doc = doc_of!("faults")]
     pub faults: crate::faults::FaultsConfig,
+}
+
+/// The default twin of a scenario (Task 1's builtin phantom, the default scope and sensors).
+pub fn default_twin() -> TwinConfig {
+    TwinConfig {
+        phantom: PhantomConfig::default(),
+        endoscope: EndoscopeConfig::default(),
+        tendons: TendonConfig::default(),
+        wheels: WheelConfig::default(),
+        physics: PhysicsConfig::default(),
+        tissue: TissueConfig::default(),
+        camera: CameraConfig::default(),
+        lights: LightConfig::default(),
+        fbg: FibreConfig::default(),
+        motors: default_motor_limits(),
+    }
 }
 
 impl Default for Scenario {
@@ -173,21 +163,137 @@ impl Default for Scenario {
             seed: 1,
             goal: GoalConfig::default(),
             safety: SafetyConfig::default(),
-            phantom: PhantomConfig::default(),
-            endoscope: EndoscopeConfig::default(),
-            tendons: TendonConfig::default(),
-            wheels: WheelConfig::default(),
-            physics: PhysicsConfig::default(),
-            tissue: TissueConfig::default(),
-            camera: CameraConfig::default(),
-            lights: LightConfig::default(),
-            fbg: FibreConfig::default(),
-            motors: default_motor_limits(),
+            twin: default_twin(),
             controller: NavigatorParams::default(),
             shape_sensing: FbgFilterParams::default(),
             depth: DepthConfig::default(),
             faults: crate::faults::FaultsConfig::default(),
         }
+    }
+}
+
+/// The top-level tables of a scenario file, in file order.
+const SCENARIO_FIELDS: &[&str] = &[
+    "name",
+    "seed",
+    "goal",
+    "safety",
+    "phantom",
+    "endoscope",
+    "tendons",
+    "wheels",
+    "physics",
+    "tissue",
+    "camera",
+    "lights",
+    "fbg",
+    "motors",
+    "controller",
+    "shape_sensing",
+    "depth",
+    "faults",
+];
+
+/// A top-level key of a scenario file. Deserialised as a field identifier, so an unknown key
+/// is reported as serde's derive reports it (`unknown field `x`, expected one of ...`), at the
+/// key's span, and the key becomes the first element of the error's field path.
+#[derive(Deserialize, Clone, Copy)]
+#[serde(field_identifier, rename_all = "snake_case")]
+enum ScenarioField {
+    Name,
+    Seed,
+    Goal,
+    Safety,
+    Phantom,
+    Endoscope,
+    Tendons,
+    Wheels,
+    Physics,
+    Tissue,
+    Camera,
+    Lights,
+    Fbg,
+    Motors,
+    Controller,
+    ShapeSensing,
+    Depth,
+    Faults,
+}
+
+impl Serialize for Scenario {
+    fn serialize<S: serde::Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let t = &self.twin;
+        let mut st = ser.serialize_struct("Scenario", SCENARIO_FIELDS.len())?;
+        st.serialize_field("name", &self.name)?;
+        st.serialize_field("seed", &self.seed)?;
+        st.serialize_field("goal", &self.goal)?;
+        st.serialize_field("safety", &self.safety)?;
+        st.serialize_field("phantom", &t.phantom)?;
+        st.serialize_field("endoscope", &t.endoscope)?;
+        st.serialize_field("tendons", &t.tendons)?;
+        st.serialize_field("wheels", &t.wheels)?;
+        st.serialize_field("physics", &t.physics)?;
+        st.serialize_field("tissue", &t.tissue)?;
+        st.serialize_field("camera", &t.camera)?;
+        st.serialize_field("lights", &t.lights)?;
+        st.serialize_field("fbg", &t.fbg)?;
+        st.serialize_field("motors", &t.motors)?;
+        st.serialize_field("controller", &self.controller)?;
+        st.serialize_field("shape_sensing", &self.shape_sensing)?;
+        st.serialize_field("depth", &self.depth)?;
+        st.serialize_field("faults", &self.faults)?;
+        st.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Scenario {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Scenario;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("struct Scenario")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<Scenario, A::Error> {
+                use ScenarioField as F;
+                let mut s = Scenario::default();
+                let mut seen = [false; SCENARIO_FIELDS.len()];
+                while let Some(key) = map.next_key::<ScenarioField>()? {
+                    if std::mem::replace(&mut seen[key as usize], true) {
+                        return Err(serde::de::Error::duplicate_field(
+                            SCENARIO_FIELDS[key as usize],
+                        ));
+                    }
+                    let t = &mut s.twin;
+                    match key {
+                        F::Name => s.name = map.next_value()?,
+                        F::Seed => s.seed = map.next_value()?,
+                        F::Goal => s.goal = map.next_value()?,
+                        F::Safety => s.safety = map.next_value()?,
+                        F::Phantom => t.phantom = map.next_value()?,
+                        F::Endoscope => t.endoscope = map.next_value()?,
+                        F::Tendons => t.tendons = map.next_value()?,
+                        F::Wheels => t.wheels = map.next_value()?,
+                        F::Physics => t.physics = map.next_value()?,
+                        F::Tissue => t.tissue = map.next_value()?,
+                        F::Camera => t.camera = map.next_value()?,
+                        F::Lights => t.lights = map.next_value()?,
+                        F::Fbg => t.fbg = map.next_value()?,
+                        F::Motors => t.motors = map.next_value()?,
+                        F::Controller => s.controller = map.next_value()?,
+                        F::ShapeSensing => s.shape_sensing = map.next_value()?,
+                        F::Depth => s.depth = map.next_value()?,
+                        F::Faults => s.faults = map.next_value()?,
+                    }
+                }
+                Ok(s)
+            }
+        }
+        de.deserialize_struct("Scenario", SCENARIO_FIELDS, Visit)
     }
 }
 
@@ -287,8 +393,8 @@ impl Scenario {
         scenario
             .check(file)
             .map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
-        crate::robot_config::fov_mask_into_roi(
-            scenario.camera.fov_mask_radius_frac,
+        fov_mask_into_roi(
+            scenario.twin.camera.fov_mask_radius_frac,
             &mut scenario.controller.roi,
         )
         .map_err(|(field, message)| err(line_of_field(text, &field), Some(field), message))?;
@@ -332,7 +438,7 @@ impl Scenario {
             path,
             centreline,
             scale,
-        } = &self.phantom
+        } = &self.twin.phantom
         {
             let base = Self::base_dir(file);
             let p = base.join(path);
@@ -355,7 +461,7 @@ impl Scenario {
                 return f("phantom.scale", format!("must be positive, got {scale}"));
             }
         }
-        let e = &self.endoscope;
+        let e = &self.twin.endoscope;
         for (name, v) in [
             ("endoscope.active_length_m", e.active_length_m),
             ("endoscope.passive_length_m", e.passive_length_m),
@@ -376,14 +482,14 @@ impl Scenario {
                 "endoscope.linear_density_kg_per_m",
                 e.linear_density_kg_per_m,
             ),
-            ("physics.dt_s", self.physics.dt_s),
-            ("camera.fps", self.camera.fps),
-            ("camera.fov_deg", self.camera.fov_deg),
-            ("fbg.grating_spacing_m", self.fbg.grating_spacing_m),
-            ("fbg.core_radius_m", self.fbg.core_radius_m),
-            ("fbg.rate_hz", self.fbg.rate_hz),
-            ("wheels.radius_m", self.wheels.radius_m),
-            ("tendons.pulley_radius_m", self.tendons.pulley_radius_m),
+            ("physics.dt_s", self.twin.physics.dt_s),
+            ("camera.fps", self.twin.camera.fps),
+            ("camera.fov_deg", self.twin.camera.fov_deg),
+            ("fbg.grating_spacing_m", self.twin.fbg.grating_spacing_m),
+            ("fbg.core_radius_m", self.twin.fbg.core_radius_m),
+            ("fbg.rate_hz", self.twin.fbg.rate_hz),
+            ("wheels.radius_m", self.twin.wheels.radius_m),
+            ("tendons.pulley_radius_m", self.twin.tendons.pulley_radius_m),
         ] {
             if !positive(v) {
                 return f(name, format!("must be positive and finite, got {v}"));
@@ -395,33 +501,33 @@ impl Scenario {
                 format!("need at least 4 links, got {}", e.links),
             );
         }
-        if !(self.camera.width >= 16 && self.camera.height >= 16) {
+        if !(self.twin.camera.width >= 16 && self.twin.camera.height >= 16) {
             return f(
                 "camera.width",
                 "camera images must be at least 16 x 16".into(),
             );
         }
-        if let Some(frac) = self.camera.fov_mask_radius_frac {
+        if let Some(frac) = self.twin.camera.fov_mask_radius_frac {
             endotwin_controller::roi::validate_fov_mask(frac)
                 .map_err(|m| ("camera.fov_mask_radius_frac".to_string(), m))?;
         }
-        if self.camera.fov_deg.is_nan() || self.camera.fov_deg >= 200.0 {
+        if self.twin.camera.fov_deg.is_nan() || self.twin.camera.fov_deg >= 200.0 {
             return f(
                 "camera.fov_deg",
                 "the equidistant fisheye supports up to 200 degrees".into(),
             );
         }
-        if !(self.fbg.outer_cores == 3 || self.fbg.outer_cores == 6) {
+        if !(self.twin.fbg.outer_cores == 3 || self.twin.fbg.outer_cores == 6) {
             return f(
                 "fbg.outer_cores",
-                format!("must be 3 or 6, got {}", self.fbg.outer_cores),
+                format!("must be 3 or 6, got {}", self.twin.fbg.outer_cores),
             );
         }
-        if self.fbg.noise_pm.is_nan() || self.fbg.noise_pm < 0.0 {
+        if self.twin.fbg.noise_pm.is_nan() || self.twin.fbg.noise_pm < 0.0 {
             return f("fbg.noise_pm", "must be non-negative".into());
         }
-        let period = 1.0 / self.camera.fps;
-        let steps = period / self.physics.dt_s;
+        let period = 1.0 / self.twin.camera.fps;
+        let steps = period / self.twin.physics.dt_s;
         if steps < 1.0 {
             return f(
                 "physics.dt_s",
@@ -429,7 +535,7 @@ impl Scenario {
             );
         }
         for i in 0..3 {
-            let m = &self.motors;
+            let m = &self.twin.motors;
             if m.position_min[i].partial_cmp(&m.position_max[i]) != Some(Ordering::Less) {
                 return f(
                     "motors.position_min",
@@ -486,7 +592,7 @@ impl Scenario {
                 None => ("safety.supervisor".to_string(), m),
             })?;
         self.faults.validate()?;
-        endotwin_sim::tissue::check_config(&self.tissue)
+        endotwin_sim::tissue::check_config(&self.twin.tissue)
             .map_err(|e| (e.field.clone(), e.message.clone()))?;
         self.controller.validate().map_err(|m| {
             let field = m
@@ -501,14 +607,24 @@ impl Scenario {
 
     /// The control period in integer nanoseconds (1 / camera.fps).
     pub fn control_period_ns(&self) -> u64 {
-        endotwin_hal::Stamp::ns_from_seconds(1.0 / self.camera.fps)
+        endotwin_hal::Stamp::ns_from_seconds(1.0 / self.twin.camera.fps)
     }
 
     /// Physics steps per control period (the period is divided into whole steps).
     pub fn physics_substeps(&self) -> u32 {
-        ((1.0 / self.camera.fps) / self.physics.dt_s)
+        ((1.0 / self.twin.camera.fps) / self.twin.physics.dt_s)
             .round()
             .max(1.0) as u32
+    }
+
+    /// The safety supervisor this scenario asks for (its `[safety]` limits on its motors).
+    pub fn supervisor(&self) -> endotwin_controller::supervisor::Supervisor {
+        self.safety.supervisor(&self.twin.motors)
+    }
+
+    /// The limits this scenario's supervisor enforces.
+    pub fn safety_limits(&self) -> endotwin_controller::supervisor::SafetyLimits {
+        self.safety.limits(&self.twin.motors)
     }
 
     /// The scenario as TOML.
@@ -530,7 +646,7 @@ impl Scenario {
             if let Some(h) = t.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
                 table = h.to_string();
                 out.push('\n');
-                if let Some(doc) = field_doc(&table) {
+                if let Some(doc) = crate::field_docs::field_doc(&table) {
                     out.push_str(&format!("# {doc}\n"));
                 }
                 out.push_str(line);
@@ -544,14 +660,18 @@ impl Scenario {
                 } else {
                     format!("{table}.{key}")
                 };
-                if let Some(doc) = field_doc(&path) {
+                if let Some(doc) = crate::field_docs::field_doc(&path) {
                     out.push_str(&format!("# {doc}\n"));
                 }
                 if path == "controller.blind_straighten_gain" {
                     out.push_str("# Initial image Jacobian guess [[du/dq1, du/dq2, du/dq3], [dv/dq1, ...]] in image half-widths per\n# second at full motor speed; absent = zero weights and exploration.\n# initial_jacobian = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]\n");
                 }
                 if path == "goal.time_limit_s" {
-                    out.push_str("# Arc length (m) along the centreline to reach; default: the phantom's own goal.\n# progress_m = 1.0\n");
+                    // progress_m is unset by default, so not written: shown as an example.
+                    out.push_str(&format!(
+                        "# {}\n# progress_m = 1.0\n",
+                        doc_of!("goal.progress_m")
+                    ));
                 }
             }
             out.push_str(line);
@@ -561,182 +681,10 @@ impl Scenario {
     }
 }
 
-/// Comments for `scenario defaults` (one line per field; a test checks every field has one).
-pub fn field_doc(path: &str) -> Option<&'static str> {
-    Some(match path {
-        "name" => "A short name for outputs.",
-        "seed" => "Seed of the scenario's one random generator (PCG64; all draws derive from it).",
-        "goal" => "Success criterion and time limit.",
-        "goal.time_limit_s" => "Time limit, simulated seconds.",
-        "safety" => "Safety supervisor limits; breaking one ends the run as a failure.",
-        "safety.max_contact_force_n" => "Largest wall contact force on any link (twin only), N, sustained over the window below.",
-        "safety.contact_force_window_s" => "Averaging window of the contact force before its limit applies, s (0 = each step).",
-        "safety.max_penetration_m" => "Largest penetration into the wall (twin only), m.",
-        "safety.max_elastic_energy_j" => "Largest total elastic energy, J.",
-        "safety.lost_lumen_timeout_s" => "Seconds without a lumen after which the run stops safely.",
-        "safety.max_insertion_speed_m_s" => "Largest insertion speed the supervisor sends, m/s.",
-        "safety.max_deflection_rad" => "Deflection range the supervisor keeps, |q1|, |q2| <= this, rad.",
-        "phantom" => "The phantom: kind = builtin (name = task1|task2|task3), generated, or mesh (path, centreline, scale).",
-        "phantom.kind" => "builtin, generated or mesh.",
-        "phantom.name" => "Built-in phantom: task1, task2 or task3.",
-        "endoscope" => "The endoscope: a discrete Cosserat rod of rigid links.",
-        "endoscope.active_length_m" => "Distal active (bending) section length, m.",
-        "endoscope.passive_length_m" => "Passive shaft length (sensed), m.",
-        "endoscope.diameter_m" => "Outer diameter, m.",
-        "endoscope.shaft_bending_stiffness_nm2" => "Bending stiffness EI of the shaft, N m^2.",
-        "endoscope.active_bending_stiffness_nm2" => "Bending stiffness EI of the active section, N m^2.",
-        "endoscope.torsional_stiffness_nm2" => "Torsional stiffness GJ, N m^2.",
-        "endoscope.linear_density_kg_per_m" => "Mass per unit length, kg/m.",
-        "endoscope.links" => "Number of rigid links.",
-        "endoscope.damping_ratio" => "Joint damping, fraction of critical.",
-        "endoscope.initial_insertion_m" => "Shaft already inserted at t = 0, m.",
-        "endoscope.initial_roll_rad" => "Roll of the scope about its axis in the drive at t = 0, rad (0: image down = gravity).",
-        "tendons" => "Tendon drive of the active section (q1 up/down, q2 left/right).",
-        "tendons.pulley_radius_m" => "Motor pulley radius: tendon travel = radius x q, m.",
-        "tendons.tendon_offset_m" => "Tendon offset from the neutral axis, m.",
-        "tendons.slack_m" => "Tendon slack (backlash), m of tendon travel.",
-        "tendons.hysteresis_m" => "Friction hysteresis half-width, m of tendon travel.",
-        "wheels" => "Dual-wheel friction insertion drive (q3).",
-        "wheels.radius_m" => "Wheel radius, m.",
-        "wheels.normal_force_n" => "Squeeze force of the wheels on the shaft, N.",
-        "wheels.friction_coefficient" => "Wheel-shaft Coulomb friction coefficient.",
-        "physics" => "Physics integration and contact.",
-        "physics.dt_s" => "Physics time step, s (the control period is split into whole steps).",
-        "physics.gravity_m_s2" => "Gravity, world frame, m/s^2.",
-        "physics.wall_friction" => "Endoscope-wall Coulomb friction coefficient.",
-        "physics.solver_iterations" => "Solver iterations per step.",
-        "tissue" => "Tissue mechanics of the phantom: rigid trimesh, or a compliant wall on a mobile, tethered colon (sim/src/tissue).",
-        "tissue.model" => "rigid (fixed wall) or compliant (Kelvin-Voigt wall around a tethered centreline).",
-        "tissue.wall_stiffness_n_per_m" => "Wall stiffness per contact patch (one link), N/m (porcine colon 700-2400 N/m, JMBBM 91:139, 2019).",
-        "tissue.wall_damping_n_s_per_m" => "Wall damping (Kelvin-Voigt), N s/m.",
-        "tissue.node_spacing_m" => "Spacing of the colon's centreline nodes, m.",
-        "tissue.angle_bins" => "Angle bins of the wall's local yield around each node.",
-        "tissue.tether_stiffness_n_per_m2" => "Tether stiffness outside the labelled segments, N/m per m of colon (retroperitoneal: nearly fixed).",
-        "tissue.drag_n_s_per_m2" => "Viscous drag of the centreline against the abdomen, N s/m per m of colon.",
-        "tissue.chain_tension_n" => "Axial tension coupling neighbouring nodes, N.",
-        "tissue.insufflation_pressure_pa" => "Gas pressure in the lumen, Pa; the colon wrinkles at the moment p pi r^3 / 2 (default 9 mmHg, Kozarek 1980).",
-        "tissue.bending_stiffness_n_m2" => "Flexural rigidity of the colon as a tube, N m^2 (0: a string; default from E = 307 kPa, wall 1.5 mm, radius 25 mm).",
-        "tissue.segments" => "Labelled arc length ranges: label, s_start_m, s_end_m, tether_stiffness_n_per_m2, optional wall_stiffness_n_per_m.",
-        "camera" => "The tip camera (equidistant fisheye); its fps is the control rate.",
-        "camera.width" => "Image width, pixels.",
-        "camera.height" => "Image height, pixels.",
-        "camera.fov_deg" => "Field of view across the width, degrees.",
-        "camera.distortion" => "Fisheye distortion k1..k4.",
-        "camera.fps" => "Frame rate = control rate, Hz.",
-        "camera.noise_std" => "Sensor noise standard deviation, 8-bit grey levels.",
-        "camera.adapter" => "Render adapter: auto, gl or vulkan (env ENDOTWIN_ADAPTER overrides).",
-        "camera.fov_mask_radius_frac" => "Round field of view of the image (a real scope's black border): radius / half the shorter side; pixels outside are black, have no true depth and are never ROI candidates. Unset: none.",
-        "camera.level_of_detail" => "Draw distant stretches of a builtin or generated phantom from fewer rings (image shift <= 0.25 px; Task 1 frames 4.7 -> 3.6 ms); false = the exact mesh in every frame.",
-        "lights" => "Light guides at the tip beside the lens.",
-        "lights.count" => "Number of lights.",
-        "lights.offset_m" => "Distance of each light from the lens centre, m.",
-        "lights.intensity" => "Intensity scale (1 exposes a wall at 20 mm well).",
-        "lights.specular" => "Specular weight (wet mucosa).",
-        "lights.shininess" => "Specular exponent.",
-        "lights.vignetting" => "Vignetting strength, 0..1.",
-        "fbg" => "The multi-core FBG shape-sensing fibre.",
-        "fbg.outer_cores" => "Outer cores around the central core: 3 or 6.",
-        "fbg.core_radius_m" => "Outer core radius from the fibre axis, m.",
-        "fbg.spin_turns_per_m" => "Helical spin of the outer cores, turns/m (0 = straight).",
-        "fbg.grating_spacing_m" => "Grating spacing, m.",
-        "fbg.base_wavelength_nm" => "Base Bragg wavelength, nm.",
-        "fbg.photoelastic" => "Effective photo-elastic coefficient p_e.",
-        "fbg.thermal_per_k" => "Thermal coefficient alpha + xi, 1/K.",
-        "fbg.noise_pm" => "White wavelength noise (std), pm.",
-        "fbg.temperature_drift_k_per_s" => "Common-mode temperature drift, K/s.",
-        "fbg.dropped_gratings" => "Indices of gratings that never report a peak.",
-        "fbg.rate_hz" => "Interrogator sample rate, Hz.",
-        "motors" => "Motor limits for q = [q1 rad, q2 rad, q3 m].",
-        "motors.position_min" => "Lower position limits [rad, rad, m].",
-        "motors.position_max" => "Upper position limits [rad, rad, m].",
-        "motors.velocity_max" => "Speed limits [rad/s, rad/s, m/s].",
-        "controller" => "Controller parameters (paper section IV.A defaults).",
-        "controller.method" => "Controller: blind, centroid, velocity-law, visual-mpc (alias no-planning) or planning.",
-        "controller.insertion_mode" => "Who decides insertion: optimised (the MPC, the paper's) or shared-policy (the shared policy's speed).",
-        "controller.centroid_gain" => "k_p of the centroid law (normalised speed per normalised image error).",
-        "controller.centroid_jacobian" => "Fixed calibrated 2x2 image Jacobian of the deflection axes that the centroid law inverts.",
-        "controller.blind_straighten_gain" => "k_s of the blind law: pull of q1, q2 to 0, 1/s.",
-        "controller.mpc.image_half_width_mm" => "MPC: sensor half-width h, mm (image error in mm = h e_n).",
-        "controller.mpc.progress_weight_mm2" => "MPC: progress term rho_p (u3 - u3_ref)^2, mm^2; the same in both MPCs.",
-        "controller.mu_e" => "mu_e, tracking-error weight in the adaptation law (eq. adaptive).",
-        "controller.mu_y" => "mu_y, image-flow-error weight in the adaptation law (eq. adaptive).",
-        "controller.gamma_w_inv" => "Diagonal of Gamma_W^-1, adaptation gain (eq. adaptive).",
-        "controller.adapt_law" => "Update form of eq. adaptive: gradient (the paper's, default) or normalised (implicit Euler / NLMS, stable at any gain; opt-in).",
-        "controller.gamma_w_inv_servo" => "Gamma_W^-1 while the servo runs (no exploration; unset = gamma_w_inv).",
-        "controller.shape_gamma_inv" => "Gamma^-1 of the shape predictor's J_s networks (unset = gamma_w_inv).",
-        "controller.neurons" => "xi, RBF neurons per network.",
-        "controller.mu_c" => "mu_c, gain of the velocity law qdot = -mu_c J^+ e.",
-        "controller.mpc.horizon" => "Phi, MPC horizon.",
-        "controller.mpc.eta_scale" => "eta_k = eta_scale / 2^k.",
-        "controller.mpc.lambda_scale" => "lambda_k = lambda_scale / 2^(k+1).",
-        "controller.mpc" => "The MPC: horizon Phi, weights eta_k and lambda_k (paper), our regularisers, clarabel settings.",
-        "controller.insertion" => "Insertion: q3dot_max and the shared policy (blind, centroid; every method in shared-policy mode).",
-        "controller.insertion.max_speed_m_s" => "q3dot_max, the MPC's insertion bound, and the policy's speed when centred, m/s.",
-        "controller.insertion.centred_error" => "Normalised error below which insertion runs at full speed.",
-        "controller.insertion.stop_error" => "Normalised error above which insertion stops.",
-        "controller.rbf_half_range_rad" => "Half-width of the q1, q2 box the RBF centres span, rad (the range the tip uses).",
-        "controller.rbf_width" => "Width of the Gaussian RBFs in normalised motor coordinates (3 x 3 grid of centres).",
-        "controller.weight_leak" => "Leakage (1/s) of the adaptation towards the initial weights (0 = the paper's law).",
-        "controller.weight_bound" => "Bound on the norm of each network's weights (projection).",
-        "controller.pinv_sigma_min" => "Singular-value floor of the guarded pseudo-inverse (damped below it).",
-        "controller.explore_sigma" => "sigma_min of the learned Jacobian below which the controller explores.",
-        "controller.explore_amplitude" => "Exploration amplitude, fraction of the deflection speed limits.",
-        "controller.explore_period_s" => "Exploration dither period, s.",
-        "controller.explore_stop" => "When exploration ends: sigma (sigma_min threshold only, default) or converged (relative change of J over a dither pattern; opt-in).",
-        "controller.explore_tolerance" => "converged: relative change of the learned Jacobian over one period that ends exploration.",
-        "controller.explore_max_s" => "converged: longest exploration, s.",
-        "controller.default_dt_s" => "MPC prediction interval when the step period is unknown, s.",
-        "controller.mpc.energy_scale_j" => "MPC: E_s, energy change per step (J) costing as much as 1 mm of image error.",
-        "controller.mpc.effort_weight" => "MPC: regulariser on the deflection effort, mm^2.",
-        "controller.mpc.smooth_weight" => "MPC: regulariser on speed changes between stages, mm^2.",
-        "controller.mpc.sqp_iters" => "MPC: most QPs per step (sequential linearisation).",
-        "controller.mpc.sqp_tol" => "MPC: QP sequence stops below this change of normalised speed.",
-        "controller.mpc.solver_max_iter" => "MPC: clarabel iteration limit per QP.",
-        "controller.mpc.solver_tol" => "MPC: clarabel gap and feasibility tolerances.",
-        "controller.mpc.solver_equilibrate" => "MPC: whether clarabel equilibrates the data.",
-        "controller.shape_cell_m" => "Shape predictor grid cell length, m.",
-        "controller.shape_process_var" => "Kalman process variance per shape prediction, (1/m)^2.",
-        "controller.shape_measurement_var" => "Kalman measurement variance of FBG curvature, (1/m)^2.",
-        "controller.insertion.require_jacobian" => "Hold insertion while the learned Jacobian is not yet usable.",
-        "controller.reduction" => "Loop reduction (beyond the paper; off by default): withdraw the shaft when the FBG follow-the-leader detector sees it loop, the image servo keeping the lumen.",
-        "controller.reduction.enabled" => "Whether the loop-reduction supervisor runs (the experiment's <method>+reduce controllers turn it on).",
-        "controller.reduction.low_efficiency" => "Follow-the-leader efficiency below which the shaft counts as looping.",
-        "controller.reduction.trigger_insertion_m" => "Insertion with low efficiency (from one window before the first low reading) that starts a withdrawal, m.",
-        "controller.reduction.withdraw_m" => "Shaft withdrawn per reduction, m.",
-        "controller.reduction.withdraw_speed_m_s" => "Withdrawal speed, m/s.",
-        "controller.reduction.cooldown_insertion_m" => "Re-insertion after a withdrawal before the detector is re-armed, m.",
-        "controller.reduction.max_count" => "Most withdrawals per run.",
-        "controller.reduction.window_m" => "Insertion window of the follow-the-leader detector, m.",
-        "controller.reduction.step_m" => "Arc-length step at which the detector compares shapes, m.",
-        "controller.roi" => "Region of interest (deepest 5 % of pixels, largest 8-connected component).",
-        "controller.roi.deep_fraction" => "Fraction of pixels in the deep set.",
-        "controller.roi.min_contrast" => "Minimum relative depth contrast for a lumen to count as found.",
-        "controller.roi.smoothing" => "Low-pass gain of the feature y.",
-        "controller.roi.jump_fraction" => "Jumps longer than this fraction of the width need confirmation.",
-        "controller.roi.jump_confirm_frames" => "Frames a jump must persist.",
-        "controller.roi.desired" => "Desired point p_d as fractions of (width, height).",
-        "shape_sensing" => "The controller's FBG shape sensing: Kalman filter over curvature and torsion per grating.",
-        "shape_sensing.wavelength_noise_pm" => "Assumed interrogator wavelength noise (std), pm.",
-        "shape_sensing.kappa_process_per_m_sqrt_s" => "Random-walk intensity of each curvature component, (1/m)/sqrt(s).",
-        "shape_sensing.tau_process_rad_per_m_sqrt_s" => "Random-walk intensity of the torsion, (rad/m)/sqrt(s).",
-        "shape_sensing.tau_accel_rad_per_m_s15" => "White-noise acceleration of the torsion, (rad/m)/s^1.5.",
-        "shape_sensing.gate_sigma" => "Outlier gate, one-sided normal quantile (3.09 = 99.9 %).",
-        "shape_sensing.max_rejections" => "Gated measurements in a row after which a grating's filter restarts.",
-        "shape_sensing.tau_window_gratings" => "Gratings (odd) over which torsion is averaged before filtering.",
-        "shape_sensing.max_carry_samples" => "Samples a dropped grating carries its prediction before interpolation.",
-        "shape_sensing.integration_substeps" => "Frame integration sub-steps per node interval.",
-        "shape_sensing.nominal_dt_s" => "Time step assumed when stamps do not advance, s.",
-        "depth" => "Depth source for the controller.",
-        "depth.source" => "vden (network), shading (inverse-square light falloff, classical; robot-ready) or oracle (renderer truth, sim-only; named oracle in outputs).",
-        "depth.model" => "ONNX model path (default: the 8-bit assets/vden-small-int8.onnx; the float assets/vden-small.onnx is 0.1-0.2 points of deep-region IoU better and about 1.6 times slower).",
-        "depth.threads" => "ONNX Runtime threads.",
-        _ => return crate::faults::field_doc(path).or_else(|| crate::safety::field_doc(path)),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::field_docs::field_doc;
 
     #[test]
     fn defaults_round_trip_and_are_fully_commented() {
