@@ -26,7 +26,7 @@ fn task3() -> (Scenario, PathBuf) {
 fn task3_blind() -> (Scenario, PathBuf) {
     let (mut s, dir) = task3();
     s.controller.method = endotwin_controller::ControlMethod::Blind;
-    s.goal.progress_m = Some(s.endoscope.initial_insertion_m + 0.10);
+    s.goal.progress_m = Some(s.twin.endoscope.initial_insertion_m + 0.10);
     s.goal.time_limit_s = 30.0;
     (s, dir)
 }
