@@ -1,6 +1,6 @@
 //! Depth maps and the estimators that produce them from a camera frame.
 
-use endotwin_hal::CameraFrame;
+use endotwin_hal::{CameraFrame, Stamp};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -67,6 +67,17 @@ pub enum DepthError {
     Missing(u64),
 }
 
+/// Depth the caller already knows for one camera frame (in the twin, the renderer's truth),
+/// handed to the depth source beside that frame by [`crate::Navigator::step_given`]. It is an
+/// explicit input of one step: the depth source shares no state with the plant.
+#[derive(Debug, Clone, Copy)]
+pub struct GivenDepth<'a> {
+    /// Stamp of the frame it belongs to.
+    pub stamp: Stamp,
+    /// Distance along each pixel's ray, in metres, row-major, the frame's size.
+    pub ray_m: &'a [f32],
+}
+
 /// Anything that turns a camera frame into a depth map (VDEN, an oracle, a stereo rig...).
 pub trait DepthEstimator {
     /// A short name for outputs; an oracle's name must say `oracle`.
@@ -74,4 +85,15 @@ pub trait DepthEstimator {
     /// Estimates depth for one frame. The map's size may differ from the frame's; the ROI
     /// is computed in the map's pixels and scaled to the frame's.
     fn estimate(&mut self, frame: &CameraFrame) -> Result<DepthMap, DepthError>;
+    /// Estimates depth for one frame with the depth the caller knows for a frame, if any.
+    /// Estimators that compute their own ignore `given` (the default); an oracle returns it
+    /// when it belongs to `frame`. A wrapper must forward it.
+    fn estimate_given(
+        &mut self,
+        frame: &CameraFrame,
+        given: Option<GivenDepth<'_>>,
+    ) -> Result<DepthMap, DepthError> {
+        let _ = given;
+        self.estimate(frame)
+    }
 }

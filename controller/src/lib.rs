@@ -50,7 +50,7 @@ pub mod supervisor;
 pub mod vden;
 
 pub use adaptive::AdaptLaw;
-pub use depth::{DepthError, DepthEstimator, DepthMap};
+pub use depth::{DepthError, DepthEstimator, DepthMap, GivenDepth};
 pub use navigator::{
     FeatureObservation, Law, Navigator, NavigatorError, NavigatorState, ShapeSensor, Step,
     Telemetry,

@@ -53,7 +53,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::adaptive::{self, ImageJacobianNet};
-use crate::depth::{DepthEstimator, DepthMap};
+use crate::depth::{DepthEstimator, DepthMap, GivenDepth};
 use crate::laws;
 use crate::mpc::{self, MpcProblem, ShapeTerm};
 use crate::params::{ControlMethod, ExploreStop, InsertionMode, NavigatorParams};
@@ -516,18 +516,34 @@ impl Navigator {
 
     /// Runs one control step; the shape sensor (if attached) is fed the frame's FBG sample.
     pub fn step(&mut self, frame: &SensorFrame) -> Step {
+        self.step_given(frame, None)
+    }
+
+    /// [`Navigator::step`] with the depth the caller knows for the frame's camera image
+    /// (`given`, e.g. the twin's rendered truth), passed to the depth source with it
+    /// ([`DepthEstimator::estimate_given`]): only an oracle reads it.
+    pub fn step_given(&mut self, frame: &SensorFrame, given: Option<GivenDepth<'_>>) -> Step {
         // Every sample since the last step goes through the filter, in order; the newest
         // estimate is used.
         let shape = match self.shape_sensor.as_mut() {
             Some(sensor) => sensor.update_all(&frame.fbg),
             None => None,
         };
-        self.step_with_shape(frame, shape.as_ref())
+        self.perceive_and_control(frame, shape.as_ref(), given)
     }
 
     /// Runs one control step with a shape estimate supplied by the caller (the shape sensor is
     /// not called).
     pub fn step_with_shape(&mut self, frame: &SensorFrame, shape: Option<&ShapeEstimate>) -> Step {
+        self.perceive_and_control(frame, shape, None)
+    }
+
+    fn perceive_and_control(
+        &mut self,
+        frame: &SensorFrame,
+        shape: Option<&ShapeEstimate>,
+        given: Option<GivenDepth<'_>>,
+    ) -> Step {
         let mut tel = Telemetry {
             depth_source: self.depth_source_name().to_string(),
             ..Default::default()
@@ -550,7 +566,7 @@ impl Navigator {
                         kind: crate::depth::DepthKind::Relative,
                     })
                 } else {
-                    depth.estimate(cam)
+                    depth.estimate_given(cam, given)
                 }
             };
             match cam
@@ -1441,6 +1457,65 @@ mod tests {
         let s = nav.step(&frame(0, 64));
         assert_eq!(s.telemetry.law, Law::VelocityLaw);
         assert!((s.command.velocity[2] - 0.01).abs() < 1e-12);
+    }
+
+    /// A source with no depth of its own: it returns the depth it is given (as the twin's
+    /// oracle).
+    struct Given;
+    impl DepthEstimator for Given {
+        fn name(&self) -> &str {
+            "test-given"
+        }
+        fn estimate(&mut self, f: &CameraFrame) -> Result<DepthMap, DepthError> {
+            Err(DepthError::Missing(f.stamp.seq))
+        }
+        fn estimate_given(
+            &mut self,
+            f: &CameraFrame,
+            given: Option<GivenDepth<'_>>,
+        ) -> Result<DepthMap, DepthError> {
+            match given {
+                Some(g) => Ok(DepthMap {
+                    width: f.width,
+                    height: f.height,
+                    values: g.ray_m.to_vec(),
+                    kind: DepthKind::MetricRay,
+                }),
+                None => self.estimate(f),
+            }
+        }
+    }
+
+    #[test]
+    fn given_depth_reaches_the_depth_source_for_its_step_only() {
+        let f = frame(0, 32);
+        let blob = Blob(24, 16)
+            .estimate(f.camera.as_ref().unwrap())
+            .unwrap()
+            .values;
+        let mut nav = Navigator::new(params(), limits(), Box::new(Given)).unwrap();
+        let given = GivenDepth {
+            stamp: f.stamp,
+            ray_m: &blob,
+        };
+        let s = nav.step_given(&f, Some(given));
+        assert_eq!(s.depth.map(|d| d.values), Some(blob.clone()));
+        assert!(s.telemetry.depth_error.is_none());
+        assert!(s.roi.is_some());
+        // Nothing is kept between steps: without it the next step has no depth.
+        let s = nav.step(&frame(33_000_000, 32));
+        assert!(s.depth.is_none() && s.telemetry.depth_error.is_some());
+        // A source that computes its own depth ignores what it is given.
+        let mut nav = Navigator::new(params(), limits(), Box::new(Blob(24, 16))).unwrap();
+        let zeros = vec![0.0f32; blob.len()];
+        let given = GivenDepth {
+            stamp: f.stamp,
+            ray_m: &zeros,
+        };
+        assert_eq!(
+            nav.step_given(&f, Some(given)).depth.map(|d| d.values),
+            Some(blob)
+        );
     }
 
     #[test]
