@@ -16,10 +16,8 @@
 //! Everything is deterministic for a seed: the scenario seed of an episode is the one given to
 //! [`TwinEnv::reset`], or else drawn from the env's own stream `env/reset/<n>`.
 
-use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
 
 use anyhow::{bail, Context, Result};
 use endotwin_controller::fbg::FbgShapeSensor;
@@ -30,7 +28,7 @@ use endotwin_hal::{
     Camera, CameraFrame, FbgInterrogator, MotorCommand, Motors, SensorFrame, Stamp,
 };
 use endotwin_sim::rng::SimRng;
-use endotwin_sim::twin::{CameraTruth, Twin};
+use endotwin_sim::twin::Twin;
 
 use crate::faults::FaultyPlant;
 use crate::runner::{Plant, MAX_FBG_SAMPLES_PER_STEP};
@@ -169,7 +167,6 @@ pub struct StepOutput {
 
 struct Episode {
     twin: FaultyPlant<Twin>,
-    tap: Option<Rc<RefCell<Option<CameraTruth>>>>,
     sensor: FbgShapeSensor,
     k: u64,
     frame: SensorFrame,
@@ -361,13 +358,8 @@ impl TwinEnv {
         self.episode = None;
         let mut s = self.base.clone();
         s.seed = seed;
-        let mut twin =
+        let twin =
             Twin::new(&twin_run::twin_config(&s), &self.base_dir).context("building the twin")?;
-        let tap = (!self.opts.physics_only).then(|| {
-            let tap = Rc::new(RefCell::new(None));
-            twin.set_depth_tap(tap.clone());
-            tap
-        });
         self.goal_m = s
             .goal
             .progress_m
@@ -390,7 +382,6 @@ impl TwinEnv {
         self.scenario = s;
         self.episode = Some(Episode {
             twin,
-            tap,
             sensor,
             k: 0,
             frame,
@@ -616,32 +607,6 @@ impl TwinEnv {
     }
 }
 
-/// The oracle depth source over the env's depth tap (as `twin_run`'s): the renderer's true ray
-/// distance of the frame being processed. Sim-only; named `oracle`.
-struct TapDepth {
-    tap: Rc<RefCell<Option<CameraTruth>>>,
-}
-
-impl endotwin_controller::DepthEstimator for TapDepth {
-    fn name(&self) -> &str {
-        "oracle"
-    }
-    fn estimate(
-        &mut self,
-        frame: &CameraFrame,
-    ) -> Result<endotwin_controller::DepthMap, endotwin_controller::DepthError> {
-        match self.tap.borrow().as_ref() {
-            Some(t) if t.stamp == frame.stamp => Ok(endotwin_controller::DepthMap {
-                width: frame.width,
-                height: frame.height,
-                values: t.depth_m.clone(),
-                kind: endotwin_controller::depth::DepthKind::MetricRay,
-            }),
-            _ => Err(endotwin_controller::DepthError::Missing(frame.stamp.seq)),
-        }
-    }
-}
-
 /// What the paper's controller did in its last step.
 #[derive(Debug, Clone, Default)]
 pub struct PolicyReport {
@@ -694,9 +659,7 @@ impl NavigatorPolicy {
             s.controller.method = m;
         }
         let depth: Box<dyn endotwin_controller::DepthEstimator> = match s.depth.source {
-            DepthSource::Oracle => Box::new(TapDepth {
-                tap: ep.tap.clone().context("no depth tap")?,
-            }),
+            DepthSource::Oracle => Box::new(twin_run::OracleDepth),
             DepthSource::Shading => Box::new(
                 endotwin_controller::shading_depth::ShadingDepth::new(Default::default())
                     .context("building the shading depth estimator")?,
@@ -737,7 +700,8 @@ impl NavigatorPolicy {
             .context("the environment has not been reset")?;
         let (_, nav, sup) = self.state.as_mut().expect("just built");
         let frame = sup.check_inputs(ep.frame.clone());
-        let step = nav.step(&frame);
+        // The oracle depth source gets the renderer's truth of the frame from the env's plant.
+        let step = nav.step_given(&frame, ep.twin.given_depth());
         let (cmd, report) = sup.supervise(&frame, &step);
         self.last = PolicyReport {
             law: format!("{:?}", step.telemetry.law),
@@ -824,6 +788,18 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("reset"));
+    }
+
+    #[test]
+    fn the_policy_steers_on_the_oracle_depth_of_the_latest_frame() {
+        // Task 1's depth source is the oracle: the env hands the policy the renderer's truth
+        // of its latest frame, in which the lumen ahead is found.
+        let mut e = env(false);
+        e.reset(Some(3)).unwrap();
+        e.step(&[0.0, 0.0, 0.0]).unwrap();
+        let mut nav = NavigatorPolicy::new(None);
+        nav.act(&e).unwrap();
+        assert_eq!(nav.report().roi_found, Some(true), "{:?}", nav.report());
     }
 
     #[test]

@@ -605,6 +605,12 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
         }
         self.inner.advance_to(t)
     }
+
+    /// The wrapped plant's: its stamp is the rendered frame's, so a dropped frame leaves it
+    /// unused and a frozen one (restamped) still gets the truth of the frame rendered now.
+    fn given_depth(&self) -> Option<endotwin_controller::GivenDepth<'_>> {
+        self.inner.given_depth()
+    }
 }
 
 impl<P: Plant + FaultHooks> Camera for FaultyPlant<P> {

@@ -11,7 +11,7 @@ use std::rc::Rc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use endotwin_controller::{DepthError, DepthEstimator, DepthMap};
+use endotwin_controller::{DepthError, DepthEstimator, DepthMap, GivenDepth};
 use endotwin_hal::{
     Camera, CameraFrame, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
 };
@@ -72,8 +72,15 @@ impl DepthEstimator for TimedDepth {
         self.inner.name()
     }
     fn estimate(&mut self, frame: &CameraFrame) -> Result<DepthMap, DepthError> {
+        self.estimate_given(frame, None)
+    }
+    fn estimate_given(
+        &mut self,
+        frame: &CameraFrame,
+        given: Option<GivenDepth<'_>>,
+    ) -> Result<DepthMap, DepthError> {
         let t = Instant::now();
-        let r = self.inner.estimate(frame);
+        let r = self.inner.estimate_given(frame, given);
         self.times.borrow_mut().depth_s += t.elapsed().as_secs_f64();
         r
     }
@@ -130,6 +137,9 @@ impl Plant for TimedTwin {
         self.twin.advance_to(t.t_ns);
         self.times.borrow_mut().physics_s += t0.elapsed().as_secs_f64();
         Ok(())
+    }
+    fn given_depth(&self) -> Option<GivenDepth<'_>> {
+        self.twin.given_depth()
     }
 }
 

@@ -3,7 +3,8 @@
 //! Each control period (1 / camera.fps, in integer nanoseconds):
 //! 1. `plant.advance_to(t)`: the twin simulates up to `t`; the robot waits for its clock;
 //! 2. read: motor state, camera frame, FBG sample → one [`SensorFrame`];
-//! 3. update: [`Navigator::step`];
+//! 3. update: [`Navigator::step_given`], with the depth the plant knows for the frame (the
+//!    twin's truth, for the oracle depth source; none on the robot);
 //! 4. supervise: the command is checked (finite, within the motor limits) and clamped;
 //! 5. write: `plant.command(...)`;
 //! 6. observe: the caller's observer records the step and may end the run.
@@ -13,7 +14,7 @@
 use endotwin_controller::supervisor::{
     SafetyLimits, Supervisor, SupervisorParams, SupervisorReport,
 };
-use endotwin_controller::{Navigator, Step};
+use endotwin_controller::{GivenDepth, Navigator, Step};
 use endotwin_hal::{
     Camera, DeviceError, ErrorKind, FbgInterrogator, MotorCommand, MotorLimits, Motors,
     SensorFrame, Stamp,
@@ -28,6 +29,13 @@ pub const MAX_FBG_SAMPLES_PER_STEP: usize = 256;
 pub trait Plant: Camera + FbgInterrogator + Motors {
     /// Brings the plant to time `t` (the twin integrates its physics; the robot waits).
     fn advance_to(&mut self, t: Stamp) -> Result<(), PlantError>;
+
+    /// The depth the plant knows for the camera frame it rendered last (the twin's truth;
+    /// sim-only), which the loop hands to the navigator's depth source with the frame: only
+    /// the oracle depth source reads it. A real plant knows none (the default).
+    fn given_depth(&self) -> Option<GivenDepth<'_>> {
+        None
+    }
 }
 
 /// A failure of the plant itself (not of one device).
@@ -205,7 +213,7 @@ fn run_inner<P: Plant>(
             fbg,
             motors,
         });
-        let step = navigator.step(&frame);
+        let step = navigator.step_given(&frame, plant.given_depth());
         let (cmd, report) = supervisor.supervise(&frame, &step);
         let safe = if frame.motors.is_finite() {
             cfg.limits
@@ -291,6 +299,8 @@ mod tests {
         v: [f64; 3],
         halted: bool,
         commands: Vec<[f64; 3]>,
+        /// The true depth of the last frame (dark is deep, as [`DarkIsDeep`] reads it).
+        truth: Option<(Stamp, Vec<f32>)>,
     }
 
     impl Camera for MockPlant {
@@ -309,6 +319,7 @@ mod tests {
                     rgb[i..i + 3].copy_from_slice(&[g, g, g]);
                 }
             }
+            self.truth = Some((now, rgb.chunks(3).map(|p| 255.0 - p[0] as f32).collect()));
             Ok(Some(CameraFrame {
                 stamp: now,
                 width: w,
@@ -350,6 +361,12 @@ mod tests {
             self.t_ns = t.t_ns;
             Ok(())
         }
+        fn given_depth(&self) -> Option<GivenDepth<'_>> {
+            self.truth.as_ref().map(|(stamp, ray_m)| GivenDepth {
+                stamp: *stamp,
+                ray_m,
+            })
+        }
     }
 
     /// Dark pixels are deep: depth = 255 - grey.
@@ -388,6 +405,7 @@ mod tests {
             v: [0.0; 3],
             halted: false,
             commands: vec![],
+            truth: None,
         };
         (
             plant,
@@ -446,5 +464,57 @@ mod tests {
         assert_eq!(s.steps, 10);
         assert_eq!(stamps[9], 9 * 33_333_333);
         assert!(plant.halted);
+    }
+
+    #[test]
+    fn the_loop_hands_the_plants_depth_to_the_oracle_with_its_frame() {
+        // The mock's truth is what DarkIsDeep reads from its image, so the oracle steers the
+        // same run bit for bit, and says so.
+        let (mut plant, mut nav, cfg) = setup();
+        let mut reference = vec![];
+        run_loop(&mut plant, &mut nav, &cfg, |_, r| {
+            reference.push(r.step.command.velocity.map(f64::to_bits));
+            Flow::Continue
+        })
+        .unwrap();
+        let (mut plant, nav, cfg) = setup();
+        let mut oracle = Navigator::new(
+            nav.params().clone(),
+            cfg.limits.clone(),
+            Box::new(crate::twin_run::OracleDepth),
+        )
+        .unwrap();
+        let mut commands = vec![];
+        run_loop(&mut plant, &mut oracle, &cfg, |_, r| {
+            assert_eq!(r.step.telemetry.depth_source, "oracle");
+            assert!(r.step.telemetry.depth_error.is_none(), "k = {}", r.k);
+            commands.push(r.step.command.velocity.map(f64::to_bits));
+            Flow::Continue
+        })
+        .unwrap();
+        assert_eq!(commands, reference);
+    }
+
+    #[test]
+    fn the_oracle_takes_the_truth_of_its_own_frame_only() {
+        let (mut plant, _, _) = setup();
+        let stamp = Stamp::new(1_000, 3);
+        let frame = Camera::grab(&mut plant, stamp).unwrap().unwrap();
+        let mut oracle = crate::twin_run::OracleDepth;
+        let truth = plant.given_depth().unwrap();
+        let d = oracle.estimate_given(&frame, Some(truth)).unwrap();
+        assert_eq!((d.width, d.height), (frame.width, frame.height));
+        assert_eq!(
+            (d.values.as_slice(), d.kind),
+            (truth.ray_m, DepthKind::MetricRay)
+        );
+        let stale = GivenDepth {
+            stamp: Stamp::new(0, 2),
+            ..truth
+        };
+        let missing = |r: Result<DepthMap, DepthError>| matches!(r, Err(DepthError::Missing(3)));
+        assert!(missing(oracle.estimate_given(&frame, Some(stale))));
+        assert!(missing(oracle.estimate_given(&frame, None)));
+        assert!(missing(oracle.estimate(&frame)));
     }
 }

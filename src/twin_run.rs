@@ -3,20 +3,20 @@
 //! The twin is bound to the controller only through the hal traits (the runner's [`Plant`]);
 //! ground truth is read beside the loop, by the observer, for metrics and the trace.
 
-use std::cell::RefCell;
 use std::fs;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::fbg::FbgShapeSensor;
 use endotwin_controller::shape::ElasticModel;
-use endotwin_controller::{roi, DepthError, DepthEstimator, DepthMap, Method, Navigator};
+use endotwin_controller::{
+    roi, DepthError, DepthEstimator, DepthMap, GivenDepth, Method, Navigator,
+};
 use endotwin_hal::{CameraFrame, Stamp};
-use endotwin_sim::twin::{CameraTruth, Twin, TwinConfig};
+use endotwin_sim::twin::{Twin, TwinConfig};
 
 use crate::faults::FaultyPlant;
 use crate::guard::RunGuard;
@@ -29,25 +29,39 @@ impl Plant for Twin {
         Twin::advance_to(self, t.t_ns);
         Ok(())
     }
+
+    /// The renderer's true ray distance of the latest frame (for the oracle depth source).
+    fn given_depth(&self) -> Option<GivenDepth<'_>> {
+        self.camera_truth().map(|t| GivenDepth {
+            stamp: t.stamp,
+            ray_m: &t.depth_m,
+        })
+    }
 }
 
 /// The oracle depth "estimator": the renderer's true ray distance for the frame being
-/// processed, read through the twin's depth tap. Sim-only; named `oracle` in every output.
-pub struct OracleDepth {
-    tap: Rc<RefCell<Option<CameraTruth>>>,
-}
+/// processed, handed to it with the frame by the loop ([`Plant::given_depth`],
+/// [`Navigator::step_given`]). Sim-only; named `oracle` in every output.
+pub struct OracleDepth;
 
 impl DepthEstimator for OracleDepth {
     fn name(&self) -> &str {
         "oracle"
     }
+    /// Without the truth there is no estimate.
     fn estimate(&mut self, frame: &CameraFrame) -> Result<DepthMap, DepthError> {
-        let t = self.tap.borrow();
-        match t.as_ref() {
+        Err(DepthError::Missing(frame.stamp.seq))
+    }
+    fn estimate_given(
+        &mut self,
+        frame: &CameraFrame,
+        given: Option<GivenDepth<'_>>,
+    ) -> Result<DepthMap, DepthError> {
+        match given {
             Some(t) if t.stamp == frame.stamp => Ok(DepthMap {
                 width: frame.width,
                 height: frame.height,
-                values: t.depth_m.clone(),
+                values: t.ray_m.to_vec(),
                 kind: DepthKind::MetricRay,
             }),
             _ => Err(DepthError::Missing(frame.stamp.seq)),
@@ -140,13 +154,9 @@ pub fn build_with(
     base_dir: &Path,
     wrap: impl FnOnce(Box<dyn DepthEstimator>) -> Box<dyn DepthEstimator>,
 ) -> Result<(Twin, Navigator)> {
-    let mut twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
+    let twin = Twin::new(&twin_config(s), base_dir).context("building the twin")?;
     let depth: Box<dyn DepthEstimator> = match s.depth.source {
-        DepthSource::Oracle => {
-            let tap = Rc::new(RefCell::new(None));
-            twin.set_depth_tap(tap.clone());
-            Box::new(OracleDepth { tap })
-        }
+        DepthSource::Oracle => Box::new(OracleDepth),
         DepthSource::Shading => Box::new(
             endotwin_controller::shading_depth::ShadingDepth::new(Default::default())
                 .context("building the shading depth estimator")?,

@@ -16,7 +16,7 @@ fn scenario(method: endotwin_controller::Method) -> (Scenario, &'static Path) {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
     // Shading depth: the navigator's depth then comes from the image in the frame alone (the
-    // oracle reads the renderer's truth through a tap outside the frame).
+    // oracle's is the renderer's truth, handed to the navigator beside the frame).
     s.depth.source = DepthSource::Shading;
     s.controller.method = method;
     s.goal.time_limit_s = 3.0;
