@@ -1,9 +1,7 @@
 //! The assembled twin: phantom, rod body, FBG fibre and camera, advanced on one integer
 //! nanosecond clock and exposed through the `endotwin-hal` device traits.
 
-use std::cell::RefCell;
 use std::path::Path;
-use std::rc::Rc;
 
 use endotwin_hal::{
     Camera, CameraFrame, DeviceError, ErrorKind, FbgCalibration, FbgInterrogator, FbgSample,
@@ -116,7 +114,6 @@ pub struct Twin {
     camera_truth: Option<CameraTruth>,
     temperature_drift_k_per_s: f64,
     motor_seq: u64,
-    depth_tap: Option<Rc<RefCell<Option<CameraTruth>>>>,
     /// Per wall vertex, its place in the compliant colon (for drawing the deformed wall).
     wall_params: Vec<(f64, usize, [f64; 3])>,
     wall_scratch: Vec<[f64; 3]>,
@@ -171,7 +168,6 @@ impl Twin {
             camera_truth: None,
             temperature_drift_k_per_s: cfg.fibre.temperature_drift_k_per_s,
             motor_seq: 0,
-            depth_tap: None,
             wall_params,
             wall_scratch: Vec::new(),
         })
@@ -197,12 +193,6 @@ impl Twin {
     /// Ground truth of the latest camera frame (sim-only).
     pub fn camera_truth(&self) -> Option<&CameraTruth> {
         self.camera_truth.as_ref()
-    }
-
-    /// Shares each rendered frame's true depth through `tap` (for the oracle depth source,
-    /// which is sim-only and named as such).
-    pub fn set_depth_tap(&mut self, tap: Rc<RefCell<Option<CameraTruth>>>) {
-        self.depth_tap = Some(tap);
     }
 
     /// The FBG fibre's calibration (what a vendor would ship with the fibre).
@@ -290,9 +280,6 @@ impl Camera for Twin {
             depth_m: out.depth_m,
             pose,
         };
-        if let Some(tap) = &self.depth_tap {
-            *tap.borrow_mut() = Some(truth.clone());
-        }
         self.camera_truth = Some(truth);
         Ok(Some(out.frame))
     }
