@@ -18,48 +18,14 @@ use std::ops::Range;
 
 use nalgebra::{Isometry3, Point3};
 
-use super::lod::{Level, LodRule};
+pub use super::chunk::{bounding_sphere, Chunk};
+use super::lod::LodRule;
 
 /// Triangles per chunk: about 13 rings of a 40-vertex tube (50 mm of a builtin phantom).
 pub const CHUNK_TRIANGLES: usize = 1024;
 
 /// Angular safety margin of the cone test, rad (the shader compares in f32).
 const MARGIN_RAD: f64 = 1e-3;
-
-/// A run of consecutive triangles with its bounding sphere (world frame).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Chunk {
-    /// Triangles `first .. first + count` of the mesh.
-    pub triangles: Range<u32>,
-    /// Centre of the bounding sphere, m.
-    pub centre_m: [f64; 3],
-    /// Radius of the bounding sphere, m.
-    pub radius_m: f64,
-    /// Coarser versions, finest first (empty unless the mesh is a ring sweep: see
-    /// [`super::lod`]).
-    pub levels: Vec<Level>,
-}
-
-/// A sphere holding every point `points()` yields: centred on their bounding box, radius to the
-/// farthest (m).
-pub fn bounding_sphere<I: Iterator<Item = [f64; 3]>>(points: impl Fn() -> I) -> ([f64; 3], f64) {
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for p in points() {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    let c = [
-        0.5 * (lo[0] + hi[0]),
-        0.5 * (lo[1] + hi[1]),
-        0.5 * (lo[2] + hi[2]),
-    ];
-    let r = points()
-        .map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt())
-        .fold(0.0, f64::max);
-    (c, r)
-}
 
 /// Splits the mesh into chunks of at most `per_chunk` consecutive triangles.
 pub fn chunks(vertices: &[[f64; 3]], triangles: &[[u32; 3]], per_chunk: usize) -> Vec<Chunk> {

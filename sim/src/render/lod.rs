@@ -36,11 +36,10 @@
 //! incidence), and the shading by the normal error; see the module doc of `render` for the
 //! measured effect on frames and depth.
 
-use std::ops::Range;
-
 use nalgebra::Point3;
 
-use super::cull::{bounding_sphere, Chunk};
+pub use super::chunk::Level;
+use super::chunk::{bounding_sphere, Chunk};
 
 /// Rows of quads per chunk (16 rings of 4 mm on the builtin phantoms: 64 mm of lumen).
 pub const ROWS_PER_CHUNK: usize = 16;
@@ -120,19 +119,6 @@ pub fn detect(triangles: &[[u32; 3]], vertices: usize) -> Option<RingLayout> {
         rings: rows + 1,
         per_ring: nv,
     })
-}
-
-/// A coarser version of a chunk.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Level {
-    /// Its triangles, as indices into the renderer's triangle list (after the mesh's own).
-    pub triangles: Range<u32>,
-    /// Largest distance of a dropped vertex from the coarse surface, m.
-    pub max_shift_m: f64,
-    /// Largest angle between a dropped vertex's normal and the interpolated one, rad.
-    pub max_normal_rad: f64,
-    /// Longest coarse edge along the lumen (between corresponding vertices of kept rings), m.
-    pub max_span_m: f64,
 }
 
 fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {

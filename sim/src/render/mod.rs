@@ -103,6 +103,7 @@
 //! software rasteriser (GL's llvmpipe before Vulkan's lavapipe, measured slightly faster). The choice is logged with `tracing`.
 
 pub mod camera;
+pub mod chunk;
 pub mod cull;
 pub mod lens;
 pub mod lighting;
