@@ -21,6 +21,7 @@ pub mod body;
 pub mod config;
 pub mod dataset;
 pub mod fibre;
+pub mod geometry;
 pub mod mesh_io;
 pub mod phantom;
 pub mod progress;

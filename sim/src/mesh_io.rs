@@ -15,7 +15,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::phantom::{Centreline, PhantomError, TriMesh};
+use crate::geometry::{Centreline, PhantomError, TriMesh};
 
 fn io_err(path: &Path, source: std::io::Error) -> PhantomError {
     PhantomError::Io {
