@@ -105,6 +105,7 @@
 pub mod camera;
 pub mod chunk;
 pub mod cull;
+pub mod flythrough;
 pub mod lens;
 pub mod lighting;
 pub mod lod;
@@ -1367,7 +1368,7 @@ pub fn bench_render(
 ) -> Result<RenderBench, RenderError> {
     let mut r = Renderer::new(phantom, camera, lights)?;
     r.set_level_of_detail(level_of_detail);
-    let poses = crate::dataset::centreline_poses(phantom, frames.max(1), None)?;
+    let poses = flythrough::centreline_poses(phantom, frames.max(1), None)?;
     let mut rng = SimRng::new(0).fork("bench.render");
     for p in poses.iter().take(3) {
         r.render(&p.world_from_camera, Stamp::default(), &mut rng)?;
