@@ -45,6 +45,7 @@ pub mod robot_config;
 pub mod runner;
 pub mod safety;
 pub mod scenario;
+pub mod series;
 pub mod stats;
 pub mod twin_run;
 pub mod validate_fbg;

@@ -11,7 +11,7 @@ use std::sync::Once;
 use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 
-use crate::experiment::Series;
+use crate::series::Series;
 
 static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSansMono.ttf");
 static REGISTER: Once = Once::new();
