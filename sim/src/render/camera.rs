@@ -7,7 +7,8 @@
 use endotwin_hal::{Camera, CameraFrame, DeviceError, ErrorKind, Stamp};
 use nalgebra::Isometry3;
 
-use super::{RenderError, Renderer};
+use super::error::RenderError;
+use super::renderer::Renderer;
 use crate::rng::SimRng;
 
 /// The name the camera's errors carry.

@@ -6,7 +6,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
-use super::RenderError;
+use super::error::RenderError;
 use crate::phantom::Phantom;
 use crate::rng::SimRng;
 

@@ -11,7 +11,7 @@ use endotwin_hal::{CameraIntrinsics, LensModel};
 
 use crate::config::CameraConfig;
 
-use super::RenderError;
+use super::error::RenderError;
 
 /// Largest image side accepted, in pixels.
 pub const MAX_SIDE_PX: u32 = 4096;

@@ -15,7 +15,7 @@
 
 use crate::config::LightConfig;
 
-use super::RenderError;
+use super::error::RenderError;
 
 /// The most light guides the shader accepts.
 pub const MAX_LIGHTS: usize = 8;
