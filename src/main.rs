@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use endotwin::scenario::{DepthSource, Scenario};
 use endotwin::twin_run::{self, RunOptions};
 use endotwin_controller::Method;
@@ -47,266 +47,37 @@ enum Command {
     #[command(subcommand)]
     Scenario(ScenarioCmd),
     /// Run one navigation scenario in the twin; writes trace.csv and metrics.json to --out.
-    Run {
-        /// The scenario file.
-        scenario: PathBuf,
-        /// Override the scenario's controller: blind, centroid, velocity-law, visual-mpc
-        /// (alias no-planning) or planning.
-        #[arg(long, value_parser = parse_method)]
-        method: Option<Method>,
-        /// Override who decides the insertion speed: optimised (the MPC; the paper's) or
-        /// shared-policy (every method at the shared policy's speed).
-        #[arg(long, value_parser = parse_insertion_mode)]
-        insertion_mode: Option<endotwin_controller::InsertionMode>,
-        /// Override E_s (J), the energy change per step that costs as much as 1 mm of image
-        /// error in the combined MPC (the energy-weight sweep: e.g. 0.001, 0.003, 0.01, 0.03).
-        #[arg(long)]
-        energy_scale_j: Option<f64>,
-        /// Override the control rate (Hz; the camera's frame rate): e.g. 19, the paper's.
-        #[arg(long)]
-        control_rate_hz: Option<f64>,
-        /// Override the scenario's seed.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Override the scenario's depth source.
-        #[arg(long, value_enum)]
-        depth: Option<DepthArg>,
-        /// Output folder for trace.csv and metrics.json.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Write a rerun recording (.rrd) of the run: truth and estimates side by side (open
-        /// it with `endotwin view FILE`).
-        #[arg(long, value_name = "FILE")]
-        rrd: Option<PathBuf>,
-        /// Print the metrics as JSON instead of a summary.
-        #[arg(long)]
-        json: bool,
-    },
+    Run(RunArgs),
     /// Open a recording (.rrd) in the rerun viewer of the matching version, or say how to
     /// install one.
-    View {
-        /// The recording.
-        file: PathBuf,
-        /// Serve the web viewer over HTTP instead (no display or GPU needed here).
-        #[arg(long)]
-        web: bool,
-        /// The native viewer's graphics backend: `gl` (also Mesa's llvmpipe software
-        /// renderer; the default without a GPU) or `vulkan`.
-        #[arg(long)]
-        renderer: Option<String>,
-    },
+    View(ViewArgs),
     /// The navigation benchmark: controllers x (the paper's tasks and randomised anatomies) over
     /// seeded trials; writes table.md, results.csv, results.json, stats.csv, boxplots.png,
     /// difficulty.png, fig7.png and timing.json to --out.
-    Experiment {
-        /// The paper's tasks, comma-separated (`none` for anatomies only).
-        #[arg(long, default_value = "1,2,3")]
-        tasks: String,
-        /// Randomised anatomies (colons drawn from CT-colonography variability, seeded by --seed).
-        #[arg(long, default_value_t = 0)]
-        anatomies: usize,
-        /// Trials per case and controller.
-        #[arg(long, default_value_t = 8)]
-        trials: usize,
-        /// Parallel trials (default: the number of CPUs).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Controllers to compare, comma-separated: blind, centroid, velocity-law, visual-mpc
-        /// (alias no-planning), planning. A `+reduce` suffix (`planning+reduce`,
-        /// `visual-mpc+reduce`) adds the loop-reduction supervisor (beyond the paper: withdraw
-        /// when the FBG shape shows the shaft looping; parameters: the scenario's
-        /// `controller.reduction`).
-        #[arg(long, default_value = "planning,visual-mpc,velocity-law")]
-        controllers: String,
-        /// E_s (J) of the combined MPC for every trial (the energy-weight sweep: 0.001, 0.003,
-        /// 0.01, 0.03).
-        #[arg(long)]
-        energy_scale_j: Option<f64>,
-        /// Who decides the insertion speed in every trial: optimised (the MPC) or shared-policy.
-        #[arg(long, value_parser = parse_insertion_mode)]
-        insertion_mode: Option<endotwin_controller::InsertionMode>,
-        /// Depth source for every trial (default: each scenario's).
-        #[arg(long, value_enum)]
-        depth: Option<DepthArg>,
-        /// Experiment seed (root of every trial's randomisation and of the anatomies).
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Folder with task1.toml .. task3.toml (default: the repository's, so the command
-        /// works from any folder).
-        #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"))]
-        scenarios: PathBuf,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Quick check only: goal = initial insertion + this advance (m), marked in the outputs.
-        #[arg(long)]
-        goal_advance_m: Option<f64>,
-        /// Time limit override, simulated seconds.
-        #[arg(long)]
-        time_limit_s: Option<f64>,
-    },
+    Experiment(ExperimentArgs),
     /// Blind push (tip straight, insertion only) into a scenario's phantom: loops and insertion
     /// efficiency, from the true and the FBG-reconstructed shape, over several seeds.
-    Blind {
-        /// The scenario file.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Number of seeds (scenario seed, seed + 1, ...).
-        #[arg(long, default_value_t = 8)]
-        seeds: u64,
-        /// Shaft travel, m.
-        #[arg(long, default_value_t = 0.5)]
-        travel_m: f64,
-        /// Pull the shaft back by this much after the push, m (the sigmoid reduction manoeuvre).
-        #[arg(long, default_value_t = 0.0)]
-        withdraw_m: f64,
-        /// Insertion speed, m/s.
-        #[arg(long, default_value_t = 0.02)]
-        speed_m_s: f64,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Folder for per-seed traces (`blind_seed<N>.csv`) and final shapes (`shape_seed<N>.csv`).
-        #[arg(long)]
-        trace: Option<PathBuf>,
-    },
+    Blind(BlindArgs),
     /// Validate the twin against analytic mechanics or the FBG reconstruction against truth.
-    Validate {
-        /// What to validate.
-        #[arg(value_enum)]
-        what: ValidateWhat,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Scenario for `fbg` (its endoscope, fibre and shape-sensing sections; default: the
-        /// built-in Task 3 scenario with every default).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-    },
+    Validate(ValidateArgs),
     /// Benchmarks (speed is measured here, never asserted in tests).
-    Bench {
-        /// What to measure.
-        #[arg(value_enum)]
-        what: BenchWhat,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Scenario to measure with (default: the built-in Task 3 scenario).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// Depth source of `loop` (default: vden).
-        #[arg(long, value_enum)]
-        depth: Option<DepthArg>,
-    },
+    Bench(BenchArgs),
     /// Render a seeded flythrough dataset (rgb/, depth/, frames.jsonl) of a scenario's phantom.
-    Render {
-        /// The scenario file.
-        scenario: PathBuf,
-        /// Number of frames.
-        #[arg(long, default_value_t = 100)]
-        frames: usize,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Seed of the poses and noise (default: the scenario's).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Randomise lights, material and noise every few frames (VDEN training data).
-        #[arg(long)]
-        randomize: bool,
-    },
+    Render(RenderArgs),
     /// Phantom tools.
     #[command(subcommand)]
     Phantom(PhantomCmd),
     /// Expose the twin through the devices' real protocols (Hyperion TCP, Dynamixel on a
     /// pseudo-terminal, MJPEG over HTTP) on the wall clock; prints the addresses for robot.toml.
-    Emulate {
-        /// The scenario file.
-        scenario: PathBuf,
-        /// Override the scenario's seed.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Also write the addresses here (JSON, or TOML when the name ends in .toml).
-        #[arg(long)]
-        addresses: Option<PathBuf>,
-        /// Output folder: robot.toml, fbg-calibration.json, addresses.json, and on exit
-        /// truth.json and truth.csv (the twin's ground truth).
-        #[arg(long, default_value = "out/emulate")]
-        out: PathBuf,
-        /// Stop after this many wall-clock seconds.
-        #[arg(long)]
-        duration: Option<f64>,
-        /// Stop when this file appears.
-        #[arg(long)]
-        stop_file: Option<PathBuf>,
-        /// World seconds per wall-clock second (1 = real time; lower on a slow machine, and
-        /// set the robot's clock.time_scale to match).
-        #[arg(long, default_value_t = 1.0)]
-        time_scale: f64,
-        /// Hyperion command port (stream = port + 1): the instrument's 51971 / 51972 by
-        /// default, ephemeral ports (with a message) when those are taken; 0 = ephemeral.
-        #[arg(long, default_value_t = 51971)]
-        hyperion_port: u16,
-        /// MJPEG HTTP port; 0 = ephemeral.
-        #[arg(long, default_value_t = 0)]
-        mjpeg_port: u16,
-        /// Run the world from launch (default: hold it at t = 0 until the first motion command).
-        #[arg(long)]
-        free_run: bool,
-    },
+    Emulate(EmulateArgs),
     /// Run the navigator on the physical robot (or on `endotwin emulate`) from a robot.toml;
     /// writes trace.csv and metrics.json (no truth) to --out.
-    Robot {
-        /// The robot configuration (see config/robot.example.toml).
-        #[arg(long)]
-        config: PathBuf,
-        /// Output folder for trace.csv and metrics.json.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Override goal.insertion_m: the encoder insertion q3 (m) that ends the session.
-        #[arg(long)]
-        insertion_goal: Option<f64>,
-        /// Override goal.time_limit_s (control seconds).
-        #[arg(long)]
-        time_limit: Option<f64>,
-        /// Write a rerun recording of the session (the twin's layout, without truth).
-        #[arg(long)]
-        rrd: Option<PathBuf>,
-        /// Print the metrics as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Robot(RobotArgs),
     /// Evaluate VDEN against the renderer's truth on held-out views of every task (deep-region
     /// IoU, AbsRel, delta < 1.25, centroid error, FPS of preprocess + inference + ROI).
-    DepthEval {
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-        /// Frames per task.
-        #[arg(long, default_value_t = 200)]
-        frames: usize,
-        /// The ONNX model (default: the scenarios' depth.model, assets/vden-small-int8.onnx; the float model is assets/vden-small.onnx).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// ONNX Runtime intra-op threads.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-    },
+    DepthEval(DepthEvalArgs),
     /// Inject each fault class into a shortened Task 3 run and print what happened.
-    Faults {
-        /// Scenario to start from (default: the repository's Task 3).
-        #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/task3.toml"))]
-        scenario: PathBuf,
-        /// Progress each run must make beyond the initial insertion, m.
-        #[arg(long, default_value_t = 0.10)]
-        advance_m: f64,
-        /// Only these faults (comma-separated; default: all, and the baseline `none`).
-        #[arg(long, value_delimiter = ',')]
-        only: Vec<String>,
-        /// Print JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Faults(FaultsArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -334,49 +105,322 @@ enum BenchWhat {
 #[derive(Subcommand)]
 enum PhantomCmd {
     /// Write the mesh a scenario uses (OBJ, metres) and its centreline (CSV beside it).
-    Export {
-        /// The scenario file.
-        scenario: PathBuf,
-        /// Output OBJ file; the centreline goes to the same name with `.centreline.csv`.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Export(PhantomExportArgs),
     /// Check a lumen mesh (OBJ or STL) as the importer sees it: components, holes,
     /// non-manifold edges, orientation, repairs (or the refusal, naming the repair), the
     /// radius profile, the narrowest point against the scope's diameter and the tightest bend.
     /// Exits 0 when the mesh is usable, 1 when the importer refuses it.
-    Check {
-        /// The mesh file (.obj or .stl).
-        mesh: PathBuf,
-        /// The centreline CSV (x,y,z or s_m,x_m,y_m,z_m,radius_m per line); extracted from
-        /// the mesh when absent.
-        #[arg(long)]
-        centreline: Option<PathBuf>,
-        /// Scale from the file's units to metres (0.001 for millimetres).
-        #[arg(long, default_value_t = 1.0)]
-        scale: f64,
-        /// The scope's outer diameter, in metres (default: the twin's endoscope).
-        #[arg(long)]
-        scope_diameter_m: Option<f64>,
-        /// Print the report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Check(PhantomCheckArgs),
 }
 
 #[derive(Subcommand)]
 enum ScenarioCmd {
     /// Validate a scenario file: exits 0 if it is valid, else prints one error naming the
     /// file, line and field and exits 2.
-    Check {
-        /// The scenario file.
-        file: PathBuf,
-        /// Print the fully resolved scenario as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Check(ScenarioCheckArgs),
     /// Print a fully commented scenario with every default.
     Defaults,
+}
+
+// The arguments of each subcommand; its help is the doc comment of its `Command` variant.
+
+#[derive(Args)]
+struct RunArgs {
+    /// The scenario file.
+    scenario: PathBuf,
+    /// Override the scenario's controller: blind, centroid, velocity-law, visual-mpc
+    /// (alias no-planning) or planning.
+    #[arg(long, value_parser = parse_method)]
+    method: Option<Method>,
+    /// Override who decides the insertion speed: optimised (the MPC; the paper's) or
+    /// shared-policy (every method at the shared policy's speed).
+    #[arg(long, value_parser = parse_insertion_mode)]
+    insertion_mode: Option<endotwin_controller::InsertionMode>,
+    /// Override E_s (J), the energy change per step that costs as much as 1 mm of image
+    /// error in the combined MPC (the energy-weight sweep: e.g. 0.001, 0.003, 0.01, 0.03).
+    #[arg(long)]
+    energy_scale_j: Option<f64>,
+    /// Override the control rate (Hz; the camera's frame rate): e.g. 19, the paper's.
+    #[arg(long)]
+    control_rate_hz: Option<f64>,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override the scenario's depth source.
+    #[arg(long, value_enum)]
+    depth: Option<DepthArg>,
+    /// Output folder for trace.csv and metrics.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write a rerun recording (.rrd) of the run: truth and estimates side by side (open
+    /// it with `endotwin view FILE`).
+    #[arg(long, value_name = "FILE")]
+    rrd: Option<PathBuf>,
+    /// Print the metrics as JSON instead of a summary.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ViewArgs {
+    /// The recording.
+    file: PathBuf,
+    /// Serve the web viewer over HTTP instead (no display or GPU needed here).
+    #[arg(long)]
+    web: bool,
+    /// The native viewer's graphics backend: `gl` (also Mesa's llvmpipe software
+    /// renderer; the default without a GPU) or `vulkan`.
+    #[arg(long)]
+    renderer: Option<String>,
+}
+
+#[derive(Args)]
+struct ExperimentArgs {
+    /// The paper's tasks, comma-separated (`none` for anatomies only).
+    #[arg(long, default_value = "1,2,3")]
+    tasks: String,
+    /// Randomised anatomies (colons drawn from CT-colonography variability, seeded by --seed).
+    #[arg(long, default_value_t = 0)]
+    anatomies: usize,
+    /// Trials per case and controller.
+    #[arg(long, default_value_t = 8)]
+    trials: usize,
+    /// Parallel trials (default: the number of CPUs).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Controllers to compare, comma-separated: blind, centroid, velocity-law, visual-mpc
+    /// (alias no-planning), planning. A `+reduce` suffix (`planning+reduce`,
+    /// `visual-mpc+reduce`) adds the loop-reduction supervisor (beyond the paper: withdraw
+    /// when the FBG shape shows the shaft looping; parameters: the scenario's
+    /// `controller.reduction`).
+    #[arg(long, default_value = "planning,visual-mpc,velocity-law")]
+    controllers: String,
+    /// E_s (J) of the combined MPC for every trial (the energy-weight sweep: 0.001, 0.003,
+    /// 0.01, 0.03).
+    #[arg(long)]
+    energy_scale_j: Option<f64>,
+    /// Who decides the insertion speed in every trial: optimised (the MPC) or shared-policy.
+    #[arg(long, value_parser = parse_insertion_mode)]
+    insertion_mode: Option<endotwin_controller::InsertionMode>,
+    /// Depth source for every trial (default: each scenario's).
+    #[arg(long, value_enum)]
+    depth: Option<DepthArg>,
+    /// Experiment seed (root of every trial's randomisation and of the anatomies).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Folder with task1.toml .. task3.toml (default: the repository's, so the command
+    /// works from any folder).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"))]
+    scenarios: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Quick check only: goal = initial insertion + this advance (m), marked in the outputs.
+    #[arg(long)]
+    goal_advance_m: Option<f64>,
+    /// Time limit override, simulated seconds.
+    #[arg(long)]
+    time_limit_s: Option<f64>,
+}
+
+#[derive(Args)]
+struct BlindArgs {
+    /// The scenario file.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Number of seeds (scenario seed, seed + 1, ...).
+    #[arg(long, default_value_t = 8)]
+    seeds: u64,
+    /// Shaft travel, m.
+    #[arg(long, default_value_t = 0.5)]
+    travel_m: f64,
+    /// Pull the shaft back by this much after the push, m (the sigmoid reduction manoeuvre).
+    #[arg(long, default_value_t = 0.0)]
+    withdraw_m: f64,
+    /// Insertion speed, m/s.
+    #[arg(long, default_value_t = 0.02)]
+    speed_m_s: f64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Folder for per-seed traces (`blind_seed<N>.csv`) and final shapes (`shape_seed<N>.csv`).
+    #[arg(long)]
+    trace: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// What to validate.
+    #[arg(value_enum)]
+    what: ValidateWhat,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Scenario for `fbg` (its endoscope, fibre and shape-sensing sections; default: the
+    /// built-in Task 3 scenario with every default).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// What to measure.
+    #[arg(value_enum)]
+    what: BenchWhat,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Scenario to measure with (default: the built-in Task 3 scenario).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Depth source of `loop` (default: vden).
+    #[arg(long, value_enum)]
+    depth: Option<DepthArg>,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// The scenario file.
+    scenario: PathBuf,
+    /// Number of frames.
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seed of the poses and noise (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Randomise lights, material and noise every few frames (VDEN training data).
+    #[arg(long)]
+    randomize: bool,
+}
+
+#[derive(Args)]
+struct EmulateArgs {
+    /// The scenario file.
+    scenario: PathBuf,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Also write the addresses here (JSON, or TOML when the name ends in .toml).
+    #[arg(long)]
+    addresses: Option<PathBuf>,
+    /// Output folder: robot.toml, fbg-calibration.json, addresses.json, and on exit
+    /// truth.json and truth.csv (the twin's ground truth).
+    #[arg(long, default_value = "out/emulate")]
+    out: PathBuf,
+    /// Stop after this many wall-clock seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Stop when this file appears.
+    #[arg(long)]
+    stop_file: Option<PathBuf>,
+    /// World seconds per wall-clock second (1 = real time; lower on a slow machine, and
+    /// set the robot's clock.time_scale to match).
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    /// Hyperion command port (stream = port + 1): the instrument's 51971 / 51972 by
+    /// default, ephemeral ports (with a message) when those are taken; 0 = ephemeral.
+    #[arg(long, default_value_t = 51971)]
+    hyperion_port: u16,
+    /// MJPEG HTTP port; 0 = ephemeral.
+    #[arg(long, default_value_t = 0)]
+    mjpeg_port: u16,
+    /// Run the world from launch (default: hold it at t = 0 until the first motion command).
+    #[arg(long)]
+    free_run: bool,
+}
+
+#[derive(Args)]
+struct RobotArgs {
+    /// The robot configuration (see config/robot.example.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// Output folder for trace.csv and metrics.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override goal.insertion_m: the encoder insertion q3 (m) that ends the session.
+    #[arg(long)]
+    insertion_goal: Option<f64>,
+    /// Override goal.time_limit_s (control seconds).
+    #[arg(long)]
+    time_limit: Option<f64>,
+    /// Write a rerun recording of the session (the twin's layout, without truth).
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// Print the metrics as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct DepthEvalArgs {
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    /// Frames per task.
+    #[arg(long, default_value_t = 200)]
+    frames: usize,
+    /// The ONNX model (default: the scenarios' depth.model, assets/vden-small-int8.onnx; the float model is assets/vden-small.onnx).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+}
+
+#[derive(Args)]
+struct FaultsArgs {
+    /// Scenario to start from (default: the repository's Task 3).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/task3.toml"))]
+    scenario: PathBuf,
+    /// Progress each run must make beyond the initial insertion, m.
+    #[arg(long, default_value_t = 0.10)]
+    advance_m: f64,
+    /// Only these faults (comma-separated; default: all, and the baseline `none`).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct PhantomExportArgs {
+    /// The scenario file.
+    scenario: PathBuf,
+    /// Output OBJ file; the centreline goes to the same name with `.centreline.csv`.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct PhantomCheckArgs {
+    /// The mesh file (.obj or .stl).
+    mesh: PathBuf,
+    /// The centreline CSV (x,y,z or s_m,x_m,y_m,z_m,radius_m per line); extracted from
+    /// the mesh when absent.
+    #[arg(long)]
+    centreline: Option<PathBuf>,
+    /// Scale from the file's units to metres (0.001 for millimetres).
+    #[arg(long, default_value_t = 1.0)]
+    scale: f64,
+    /// The scope's outer diameter, in metres (default: the twin's endoscope).
+    #[arg(long)]
+    scope_diameter_m: Option<f64>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ScenarioCheckArgs {
+    /// The scenario file.
+    file: PathBuf,
+    /// Print the fully resolved scenario as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> ExitCode {
@@ -413,557 +457,612 @@ fn default_task3() -> Scenario {
     s
 }
 
+/// Runs the subcommand: one function each, below.
 fn dispatch(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Scenario(ScenarioCmd::Check { file, json }) => {
-            let s = Scenario::load(&file)?;
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&s).context("serialising the scenario")?
-                );
-            } else {
-                println!(
-                    "{}: ok (scenario `{}`, seed {})",
-                    file.display(),
-                    s.name,
-                    s.seed
-                );
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Scenario(ScenarioCmd::Defaults) => {
-            print!("{}", Scenario::defaults_toml());
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Run {
-            scenario,
-            method,
-            insertion_mode,
-            energy_scale_j,
-            control_rate_hz,
-            seed,
-            depth,
-            out,
-            rrd,
-            json,
-        } => {
-            let (s, base) = load(&scenario)?;
-            let opts = RunOptions {
-                method,
-                insertion_mode,
-                energy_scale_j,
-                control_rate_hz,
-                seed,
-                depth: depth.map(|d| match d {
-                    DepthArg::Vden => DepthSource::Vden,
-                    DepthArg::Oracle => DepthSource::Oracle,
-                    DepthArg::Shading => DepthSource::Shading,
-                }),
-                out: out.clone(),
-                rrd: rrd.clone(),
-                ..Default::default()
-            };
-            endotwin::guard::install_interrupt_handler()?;
-            let r = twin_run::run_scenario(&s, &base, &opts)?;
-            let m = &r.metrics;
-            if json {
-                println!("{}", serde_json::to_string_pretty(m)?);
-            } else {
-                println!(
-                    "{} [{} | insertion {} | depth {} | seed {}]: {}",
-                    m.scenario,
-                    m.method,
-                    m.insertion_mode,
-                    m.depth_source,
-                    m.seed,
-                    if m.success { "SUCCESS" } else { "FAILED" }
-                );
-                println!("  reason            {}", m.reason);
-                println!(
-                    "  T_in              {:.1} s (progress {:.3} of {:.3} m)",
-                    m.t_in_s, m.progress_m, m.goal_m
-                );
-                println!("  L_et              {:.1} mm", m.l_et_mm);
-                println!("  ||e||             {:.2} +- {:.2} px ({:.3} normalised, {:.2} mm on the sensor)", m.e_px.mean, m.e_px.std, m.e_norm.mean, m.e_mm.mean);
-                println!(
-                    "  energy            bending mean {:.4} J max {:.4} J, torsion mean {:.5} J",
-                    m.bending_energy_j.mean, m.bending_energy_j.max, m.torsion_energy_j.mean
-                );
-                println!(
-                    "  contact force     mean {:.3} N, max {:.3} N; max penetration {:.2} mm",
-                    m.contact_force_n.mean, m.contact_force_n.max, m.max_penetration_mm
-                );
-                println!(
-                    "  wall time         {:.1} s (real-time factor {:.2})",
-                    m.wall_time_s, m.real_time_factor
-                );
-                if let Some(o) = &out {
-                    println!(
-                        "  wrote             {}/trace.csv, {}/metrics.json",
-                        o.display(),
-                        o.display()
-                    );
-                }
-                if let (Some(p), Some(st)) = (&rrd, &r.recording) {
-                    println!(
-                        "  recording         {} ({:.1} MB, {:.1} MB per simulated minute)",
-                        p.display(),
-                        st.bytes as f64 * 1e-6,
-                        st.mb_per_sim_minute()
-                    );
-                }
-            }
-            Ok(if m.success {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::View {
-            file,
-            web,
-            renderer,
-        } => Ok(ExitCode::from(endotwin::record::view(
-            &file,
-            &endotwin::record::ViewOptions { web, renderer },
-        )?)),
-        Command::Experiment {
-            tasks,
-            anatomies,
-            trials,
-            jobs,
-            controllers,
-            depth,
-            seed,
-            scenarios,
-            out,
-            goal_advance_m,
-            time_limit_s,
-            energy_scale_j,
-            insertion_mode,
-        } => {
-            let defaults = endotwin::experiment::ExperimentOptions::default();
-            let tasks: Vec<u32> = if tasks.trim() == "none" || tasks.trim().is_empty() {
-                Vec::new()
-            } else {
-                tasks
-                    .split(',')
-                    .map(|t| {
-                        t.trim().parse::<u32>().map_err(|_| {
-                            anyhow::anyhow!(
-                                "--tasks: `{t}` is not a task number (1, 2, 3 or `none`)"
-                            )
-                        })
-                    })
-                    .collect::<Result<_>>()?
-            };
-            let opts = endotwin::experiment::ExperimentOptions {
-                tasks,
-                anatomies,
-                trials,
-                jobs: jobs.unwrap_or(defaults.jobs),
-                controllers: endotwin::experiment::parse_controllers(&controllers)?,
-                depth: depth.map(|d| match d {
-                    DepthArg::Vden => DepthSource::Vden,
-                    DepthArg::Oracle => DepthSource::Oracle,
-                    DepthArg::Shading => DepthSource::Shading,
-                }),
-                seed,
-                scenario_dir: scenarios,
-                out: out.clone(),
-                goal_advance_m,
-                time_limit_s,
-                energy_scale_j,
-                insertion_mode,
-                progress: true,
-            };
-            let report = endotwin::experiment::run(&opts)?;
-            print!("{}", endotwin::experiment::render_table(&report));
-            println!("\nwrote table.md, results.csv, results.json, stats.csv, timing.json and the plots to {}", out.display());
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Validate {
-            what: ValidateWhat::Physics,
-            json,
-            ..
-        } => {
-            let checks = endotwin_sim::validate_physics::run();
-            let ok = checks.iter().all(|c| c.pass);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&checks)?);
-            } else {
-                for c in &checks {
-                    println!(
-                        "{:<48} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
-                        c.name,
-                        c.measured,
-                        c.expected,
-                        c.rel_error * 100.0,
-                        if c.pass { "ok" } else { "FAIL" }
-                    );
-                }
-            }
-            Ok(if ok {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::Blind {
-            scenario,
-            seeds,
-            travel_m,
-            withdraw_m,
-            speed_m_s,
-            json,
-            trace,
-        } => {
-            let (s, base) = load(&scenario)?;
-            let runs = endotwin::blind::run(
-                &s,
-                &base,
-                seeds,
-                travel_m,
-                withdraw_m,
-                speed_m_s,
-                trace.is_some(),
-            )?;
-            if let Some(dir) = &trace {
-                endotwin::blind::write_traces(dir, &runs)?;
-            }
-            if json {
-                println!("{}", serde_json::to_string_pretty(&runs)?);
-            } else {
-                for r in &runs {
-                    println!(
-                        "seed {:>3}: insertion {:.3} m progress {:.3} m, min efficiency {}, low (<0.3) over {:.0} mm, loop formed {}, loops true {} (first {}) fbg {} (first {}), largest {:.0} mm; force patch {:.2} N total {:.2} N; colon moved {:.0} mm, tether {:.2} N; turning true {:.0} deg fbg {:.0} deg, |writhe| {:.2}",
-                        r.seed, r.insertion_m, r.progress_m, r.min_efficiency.map(|v| format!("{v:.2}")).unwrap_or("-".into()), r.low_efficiency_insertion_mm, r.loop_formed,
-                        r.max_loops_true, r.first_loop_true_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()), r.max_loops_fbg, r.first_loop_fbg_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()),
-                        r.max_loop_size_true_mm, r.max_patch_force_n, r.max_total_force_n, r.max_centreline_displacement_mm, r.max_tether_force_n,
-                        r.max_turning_true_rad.to_degrees(), r.max_turning_fbg_rad.to_degrees(), r.max_abs_writhe_true
-                    );
-                    let ts = |v: Option<f64>| v.map(|v| format!("{v:.2} s")).unwrap_or("-".into());
-                    println!(
-                        "          stall (efficiency < 0.3) true {}, loop formed (100 mm) {}; follow-the-leader detector: FBG {}, true shape {}",
-                        ts(r.stall_true_s), ts(r.loop_formed_s), ts(r.stall_fbg_s), ts(r.stall_ftl_true_s)
-                    );
-                    if let (Some(a), Some(b)) = (r.at_push_end, r.at_withdrawal_end) {
-                        println!(
-                            "          withdrawal: insertion {:.3} -> {:.3} m, progress {:.3} -> {:.3} m, colon displaced {:.0} -> {:.0} mm, tether {:.2} -> {:.2} N, turning {:.0} -> {:.0} deg",
-                            a.insertion_m, b.insertion_m, a.progress_m, b.progress_m, a.colon_displacement_m * 1e3, b.colon_displacement_m * 1e3,
-                            a.tether_force_n, b.tether_force_n, a.turning_true_rad.to_degrees(), b.turning_true_rad.to_degrees()
-                        );
-                    }
-                }
-                println!(
-                    "loops formed in {}/{} seeds",
-                    runs.iter().filter(|r| r.loop_formed).count(),
-                    runs.len()
-                );
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Validate {
-            what: ValidateWhat::Tissue,
-            json,
-            ..
-        } => {
-            let checks = endotwin_sim::validate_tissue::run();
-            let ok = checks.iter().all(|c| c.pass);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&checks)?);
-            } else {
-                for c in &checks {
-                    println!(
-                        "{:<66} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
-                        c.name,
-                        c.measured,
-                        c.expected,
-                        c.rel_error * 100.0,
-                        if c.pass { "ok" } else { "FAIL" }
-                    );
-                }
-            }
-            Ok(if ok {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::Validate {
-            what: ValidateWhat::Fbg,
-            json,
-            scenario,
-        } => {
-            let s = match scenario {
-                Some(p) => load(&p)?.0,
-                None => default_task3(),
-            };
-            let report = endotwin::validate_fbg::run(&s)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                print!("{}", report.summary());
-            }
-            Ok(if report.pass() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::Bench {
-            what,
-            json,
-            scenario,
-            depth,
-        } => {
-            let (mut s, base) = match scenario {
-                Some(p) => load(&p)?,
-                None => (default_task3(), PathBuf::from(".")),
-            };
-            s.depth.source = match depth {
-                Some(DepthArg::Oracle) => DepthSource::Oracle,
-                Some(DepthArg::Shading) => DepthSource::Shading,
-                Some(DepthArg::Vden) | None => DepthSource::Vden,
-            };
-            let value = endotwin::bench::run(
-                match what {
-                    BenchWhat::Physics => endotwin::bench::Which::Physics,
-                    BenchWhat::Render => endotwin::bench::Which::Render,
-                    BenchWhat::Loop => endotwin::bench::Which::Loop,
-                    BenchWhat::Env => endotwin::bench::Which::Env,
-                },
-                &s,
-                &base,
-            )?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&value)?);
-            } else {
-                println!("{value:#}");
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Render {
-            scenario,
-            frames,
-            out,
-            seed,
-            randomize,
-        } => {
-            let (s, base) = load(&scenario)?;
-            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
-                .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
-            let export = if randomize {
-                endotwin_sim::dataset::export_randomized
-            } else {
-                endotwin_sim::dataset::export
-            };
-            let summary = export(
-                &phantom,
-                &s.camera,
-                &s.lights,
-                frames,
-                seed.unwrap_or(s.seed),
-                &out,
-            )?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Emulate {
-            scenario,
-            seed,
-            addresses,
-            out,
-            duration,
-            stop_file,
-            time_scale,
-            hyperion_port,
-            mjpeg_port,
-            free_run,
-        } => {
-            let (s, base) = load(&scenario)?;
-            let opts = endotwin::emulate::EmulateOptions {
-                seed,
-                addresses,
-                out,
-                duration_s: duration,
-                stop_file,
-                time_scale,
-                hyperion_port,
-                mjpeg_port,
-                free_run,
-                ..Default::default()
-            };
-            let m = endotwin::emulate::run(&s, &base, &opts)?;
-            println!("emulator stopped ({}): world {:.1} s, progress {:.3} m (from {:.3}), max lag {:.0} ms", m.stop_reason, m.world_time_s, m.progress_m, m.start_progress_m, m.max_lag_ms);
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Robot {
-            config,
-            out,
-            insertion_goal,
-            time_limit,
-            rrd,
-            json,
-        } => {
-            let mut cfg = endotwin::robot_config::RobotConfig::load(&config)?;
-            if let Some(g) = insertion_goal {
-                anyhow::ensure!(
-                    g.is_finite() && g > 0.0,
-                    "--insertion-goal must be positive, got {g}"
-                );
-                cfg.goal.insertion_m = Some(g);
-            }
-            if let Some(t) = time_limit {
-                anyhow::ensure!(
-                    t.is_finite() && t > 0.0,
-                    "--time-limit must be positive, got {t}"
-                );
-                cfg.goal.time_limit_s = t;
-            }
-            let base = Scenario::base_dir(&config);
-            let recorder = match &rrd {
-                Some(p) => Some(
-                    Box::new(endotwin::robot::RrdSessionRecorder::create(p, &cfg)?)
-                        as Box<dyn endotwin::robot::SessionRecorder>,
-                ),
-                None => None,
-            };
-            let r = endotwin::robot::run(
-                &cfg,
-                &base,
-                endotwin::robot::RobotOptions {
-                    out: out.clone(),
-                    recorder,
-                    ..Default::default()
-                },
-            )?;
-            let m = &r.metrics;
-            if json {
-                println!("{}", serde_json::to_string_pretty(m)?);
-            } else {
-                println!(
-                    "{} [{} | depth {}]: {}",
-                    m.name,
-                    m.method,
-                    m.depth_source,
-                    if m.success { "SUCCESS" } else { "FAILED" }
-                );
-                println!("  reason            {}", m.reason);
-                println!(
-                    "  time              {:.1} s control time, {} steps, insertion q3 {:.4} m",
-                    m.t_in_s, m.steps, m.encoder_insertion_m
-                );
-                println!(
-                    "  ||e||             {:.2} +- {:.2} px",
-                    m.e_px.mean, m.e_px.std
-                );
-                println!(
-                    "  FBG energy        mean {:.4} J, max {:.4} J",
-                    m.fbg_energy_j.mean, m.fbg_energy_j.max
-                );
-                println!(
-                    "  clock             {} overruns (max {:.1} ms late, {} slips), time scale {}",
-                    m.clock.overruns, m.clock.max_late_ms, m.clock.slips, m.time_scale
-                );
-                println!("  devices           {} frames, {} FBG samples; errors ridden through: camera {}, fbg {}, motor retries {}", m.camera_frames, m.fbg_samples, m.camera_errors, m.fbg_errors, m.motor_retries);
-            }
-            Ok(if m.success {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::DepthEval {
-            json,
-            frames,
-            model,
-            threads,
-        } => {
-            let r = endotwin::depth_eval::run(&endotwin::depth_eval::EvalOptions {
-                frames,
-                model,
-                threads,
-            })?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                print!("{}", r.summary());
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Faults {
-            scenario,
-            advance_m,
-            only,
-            json,
-        } => {
-            let (s, base) = load(&scenario)?;
-            endotwin::guard::install_interrupt_handler()?;
-            let t = endotwin::fault_table::TableConfig {
-                advance_m,
-                ..Default::default()
-            };
-            let mut rows = vec![];
-            for f in endotwin::fault_table::fault_names() {
-                if !only.is_empty() && !only.iter().any(|o| o == f) {
-                    continue;
-                }
-                if endotwin::guard::interrupted() {
-                    break;
-                }
-                let row = endotwin::fault_table::run_row(&s, &base, f, &t)?;
-                eprintln!("faults: {:<20} {} ({})", row.fault, row.outcome, row.reason);
-                rows.push(row);
-            }
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
-            } else {
-                print!("{}", endotwin::fault_table::format_table(&rows));
-            }
-            Ok(if endotwin::fault_table::pass(&rows) {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
-        }
-        Command::Phantom(PhantomCmd::Export { scenario, out }) => {
-            let (s, base) = load(&scenario)?;
-            let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
-                .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
-            phantom.write_obj(&out)?;
-            let csv = out.with_extension("centreline.csv");
-            phantom.write_centreline_csv(&csv)?;
+        Command::Scenario(ScenarioCmd::Check(args)) => scenario_check(args),
+        Command::Scenario(ScenarioCmd::Defaults) => scenario_defaults(),
+        Command::Run(args) => run(args),
+        Command::View(args) => view(args),
+        Command::Experiment(args) => experiment(args),
+        Command::Blind(args) => blind(args),
+        Command::Validate(args) => validate(args),
+        Command::Bench(args) => bench(args),
+        Command::Render(args) => render(args),
+        Command::Phantom(PhantomCmd::Export(args)) => phantom_export(args),
+        Command::Phantom(PhantomCmd::Check(args)) => phantom_check(args),
+        Command::Emulate(args) => emulate(args),
+        Command::Robot(args) => robot(args),
+        Command::DepthEval(args) => depth_eval(args),
+        Command::Faults(args) => faults(args),
+    }
+}
+
+fn scenario_check(args: ScenarioCheckArgs) -> Result<ExitCode> {
+    let ScenarioCheckArgs { file, json } = args;
+    let s = Scenario::load(&file)?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&s).context("serialising the scenario")?
+        );
+    } else {
+        println!(
+            "{}: ok (scenario `{}`, seed {})",
+            file.display(),
+            s.name,
+            s.seed
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn scenario_defaults() -> Result<ExitCode> {
+    print!("{}", Scenario::defaults_toml());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run(args: RunArgs) -> Result<ExitCode> {
+    let RunArgs {
+        scenario,
+        method,
+        insertion_mode,
+        energy_scale_j,
+        control_rate_hz,
+        seed,
+        depth,
+        out,
+        rrd,
+        json,
+    } = args;
+    let (s, base) = load(&scenario)?;
+    let opts = RunOptions {
+        method,
+        insertion_mode,
+        energy_scale_j,
+        control_rate_hz,
+        seed,
+        depth: depth.map(|d| match d {
+            DepthArg::Vden => DepthSource::Vden,
+            DepthArg::Oracle => DepthSource::Oracle,
+            DepthArg::Shading => DepthSource::Shading,
+        }),
+        out: out.clone(),
+        rrd: rrd.clone(),
+        ..Default::default()
+    };
+    endotwin::guard::install_interrupt_handler()?;
+    let r = twin_run::run_scenario(&s, &base, &opts)?;
+    let m = &r.metrics;
+    if json {
+        println!("{}", serde_json::to_string_pretty(m)?);
+    } else {
+        println!(
+            "{} [{} | insertion {} | depth {} | seed {}]: {}",
+            m.scenario,
+            m.method,
+            m.insertion_mode,
+            m.depth_source,
+            m.seed,
+            if m.success { "SUCCESS" } else { "FAILED" }
+        );
+        println!("  reason            {}", m.reason);
+        println!(
+            "  T_in              {:.1} s (progress {:.3} of {:.3} m)",
+            m.t_in_s, m.progress_m, m.goal_m
+        );
+        println!("  L_et              {:.1} mm", m.l_et_mm);
+        println!(
+            "  ||e||             {:.2} +- {:.2} px ({:.3} normalised, {:.2} mm on the sensor)",
+            m.e_px.mean, m.e_px.std, m.e_norm.mean, m.e_mm.mean
+        );
+        println!(
+            "  energy            bending mean {:.4} J max {:.4} J, torsion mean {:.5} J",
+            m.bending_energy_j.mean, m.bending_energy_j.max, m.torsion_energy_j.mean
+        );
+        println!(
+            "  contact force     mean {:.3} N, max {:.3} N; max penetration {:.2} mm",
+            m.contact_force_n.mean, m.contact_force_n.max, m.max_penetration_mm
+        );
+        println!(
+            "  wall time         {:.1} s (real-time factor {:.2})",
+            m.wall_time_s, m.real_time_factor
+        );
+        if let Some(o) = &out {
             println!(
-                "wrote {} ({} vertices, {} triangles) and {}",
-                out.display(),
-                phantom.mesh.vertices.len(),
-                phantom.mesh.triangles.len(),
-                csv.display()
+                "  wrote             {}/trace.csv, {}/metrics.json",
+                o.display(),
+                o.display()
             );
-            Ok(ExitCode::SUCCESS)
         }
-        Command::Phantom(PhantomCmd::Check {
-            mesh,
-            centreline,
-            scale,
-            scope_diameter_m,
-            json,
-        }) => {
-            let d = scope_diameter_m
-                .unwrap_or(endotwin_sim::config::EndoscopeConfig::default().diameter_m);
-            let r = endotwin::phantom_check::check(&mesh, centreline.as_deref(), scale, d)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                print!("{}", endotwin::phantom_check::format_report(&r));
-            }
-            Ok(if r.error.is_none() {
-                ExitCode::SUCCESS
-            } else {
-                ExitCode::from(1)
-            })
+        if let (Some(p), Some(st)) = (&rrd, &r.recording) {
+            println!(
+                "  recording         {} ({:.1} MB, {:.1} MB per simulated minute)",
+                p.display(),
+                st.bytes as f64 * 1e-6,
+                st.mb_per_sim_minute()
+            );
         }
     }
+    Ok(if m.success {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn view(args: ViewArgs) -> Result<ExitCode> {
+    let ViewArgs {
+        file,
+        web,
+        renderer,
+    } = args;
+    Ok(ExitCode::from(endotwin::record::view(
+        &file,
+        &endotwin::record::ViewOptions { web, renderer },
+    )?))
+}
+
+fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
+    let ExperimentArgs {
+        tasks,
+        anatomies,
+        trials,
+        jobs,
+        controllers,
+        depth,
+        seed,
+        scenarios,
+        out,
+        goal_advance_m,
+        time_limit_s,
+        energy_scale_j,
+        insertion_mode,
+    } = args;
+    let defaults = endotwin::experiment::ExperimentOptions::default();
+    let tasks: Vec<u32> = if tasks.trim() == "none" || tasks.trim().is_empty() {
+        Vec::new()
+    } else {
+        tasks
+            .split(',')
+            .map(|t| {
+                t.trim().parse::<u32>().map_err(|_| {
+                    anyhow::anyhow!("--tasks: `{t}` is not a task number (1, 2, 3 or `none`)")
+                })
+            })
+            .collect::<Result<_>>()?
+    };
+    let opts = endotwin::experiment::ExperimentOptions {
+        tasks,
+        anatomies,
+        trials,
+        jobs: jobs.unwrap_or(defaults.jobs),
+        controllers: endotwin::experiment::parse_controllers(&controllers)?,
+        depth: depth.map(|d| match d {
+            DepthArg::Vden => DepthSource::Vden,
+            DepthArg::Oracle => DepthSource::Oracle,
+            DepthArg::Shading => DepthSource::Shading,
+        }),
+        seed,
+        scenario_dir: scenarios,
+        out: out.clone(),
+        goal_advance_m,
+        time_limit_s,
+        energy_scale_j,
+        insertion_mode,
+        progress: true,
+    };
+    let report = endotwin::experiment::run(&opts)?;
+    print!("{}", endotwin::experiment::render_table(&report));
+    println!(
+        "\nwrote table.md, results.csv, results.json, stats.csv, timing.json and the plots to {}",
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn blind(args: BlindArgs) -> Result<ExitCode> {
+    let BlindArgs {
+        scenario,
+        seeds,
+        travel_m,
+        withdraw_m,
+        speed_m_s,
+        json,
+        trace,
+    } = args;
+    let (s, base) = load(&scenario)?;
+    let runs = endotwin::blind::run(
+        &s,
+        &base,
+        seeds,
+        travel_m,
+        withdraw_m,
+        speed_m_s,
+        trace.is_some(),
+    )?;
+    if let Some(dir) = &trace {
+        endotwin::blind::write_traces(dir, &runs)?;
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&runs)?);
+    } else {
+        for r in &runs {
+            println!(
+                "seed {:>3}: insertion {:.3} m progress {:.3} m, min efficiency {}, low (<0.3) over {:.0} mm, loop formed {}, loops true {} (first {}) fbg {} (first {}), largest {:.0} mm; force patch {:.2} N total {:.2} N; colon moved {:.0} mm, tether {:.2} N; turning true {:.0} deg fbg {:.0} deg, |writhe| {:.2}",
+                r.seed, r.insertion_m, r.progress_m, r.min_efficiency.map(|v| format!("{v:.2}")).unwrap_or("-".into()), r.low_efficiency_insertion_mm, r.loop_formed,
+                r.max_loops_true, r.first_loop_true_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()), r.max_loops_fbg, r.first_loop_fbg_s.map(|v| format!("{v:.2} s")).unwrap_or("-".into()),
+                r.max_loop_size_true_mm, r.max_patch_force_n, r.max_total_force_n, r.max_centreline_displacement_mm, r.max_tether_force_n,
+                r.max_turning_true_rad.to_degrees(), r.max_turning_fbg_rad.to_degrees(), r.max_abs_writhe_true
+            );
+            let ts = |v: Option<f64>| v.map(|v| format!("{v:.2} s")).unwrap_or("-".into());
+            println!(
+                "          stall (efficiency < 0.3) true {}, loop formed (100 mm) {}; follow-the-leader detector: FBG {}, true shape {}",
+                ts(r.stall_true_s), ts(r.loop_formed_s), ts(r.stall_fbg_s), ts(r.stall_ftl_true_s)
+            );
+            if let (Some(a), Some(b)) = (r.at_push_end, r.at_withdrawal_end) {
+                println!(
+                    "          withdrawal: insertion {:.3} -> {:.3} m, progress {:.3} -> {:.3} m, colon displaced {:.0} -> {:.0} mm, tether {:.2} -> {:.2} N, turning {:.0} -> {:.0} deg",
+                    a.insertion_m, b.insertion_m, a.progress_m, b.progress_m, a.colon_displacement_m * 1e3, b.colon_displacement_m * 1e3,
+                    a.tether_force_n, b.tether_force_n, a.turning_true_rad.to_degrees(), b.turning_true_rad.to_degrees()
+                );
+            }
+        }
+        println!(
+            "loops formed in {}/{} seeds",
+            runs.iter().filter(|r| r.loop_formed).count(),
+            runs.len()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn validate(args: ValidateArgs) -> Result<ExitCode> {
+    let ValidateArgs {
+        what,
+        json,
+        scenario,
+    } = args;
+    match what {
+        ValidateWhat::Physics => validate_physics(json),
+        ValidateWhat::Tissue => validate_tissue(json),
+        ValidateWhat::Fbg => validate_fbg(scenario, json),
+    }
+}
+
+fn validate_physics(json: bool) -> Result<ExitCode> {
+    let checks = endotwin_sim::validate_physics::run();
+    let ok = checks.iter().all(|c| c.pass);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&checks)?);
+    } else {
+        for c in &checks {
+            println!(
+                "{:<48} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
+                c.name,
+                c.measured,
+                c.expected,
+                c.rel_error * 100.0,
+                if c.pass { "ok" } else { "FAIL" }
+            );
+        }
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn validate_tissue(json: bool) -> Result<ExitCode> {
+    let checks = endotwin_sim::validate_tissue::run();
+    let ok = checks.iter().all(|c| c.pass);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&checks)?);
+    } else {
+        for c in &checks {
+            println!(
+                "{:<66} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
+                c.name,
+                c.measured,
+                c.expected,
+                c.rel_error * 100.0,
+                if c.pass { "ok" } else { "FAIL" }
+            );
+        }
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn validate_fbg(scenario: Option<PathBuf>, json: bool) -> Result<ExitCode> {
+    let s = match scenario {
+        Some(p) => load(&p)?.0,
+        None => default_task3(),
+    };
+    let report = endotwin::validate_fbg::run(&s)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.summary());
+    }
+    Ok(if report.pass() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn bench(args: BenchArgs) -> Result<ExitCode> {
+    let BenchArgs {
+        what,
+        json,
+        scenario,
+        depth,
+    } = args;
+    let (mut s, base) = match scenario {
+        Some(p) => load(&p)?,
+        None => (default_task3(), PathBuf::from(".")),
+    };
+    s.depth.source = match depth {
+        Some(DepthArg::Oracle) => DepthSource::Oracle,
+        Some(DepthArg::Shading) => DepthSource::Shading,
+        Some(DepthArg::Vden) | None => DepthSource::Vden,
+    };
+    let value = endotwin::bench::run(
+        match what {
+            BenchWhat::Physics => endotwin::bench::Which::Physics,
+            BenchWhat::Render => endotwin::bench::Which::Render,
+            BenchWhat::Loop => endotwin::bench::Which::Loop,
+            BenchWhat::Env => endotwin::bench::Which::Env,
+        },
+        &s,
+        &base,
+    )?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        println!("{value:#}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn render(args: RenderArgs) -> Result<ExitCode> {
+    let RenderArgs {
+        scenario,
+        frames,
+        out,
+        seed,
+        randomize,
+    } = args;
+    let (s, base) = load(&scenario)?;
+    let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
+        .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
+    let export = if randomize {
+        endotwin_sim::dataset::export_randomized
+    } else {
+        endotwin_sim::dataset::export
+    };
+    let summary = export(
+        &phantom,
+        &s.camera,
+        &s.lights,
+        frames,
+        seed.unwrap_or(s.seed),
+        &out,
+    )?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn phantom_export(args: PhantomExportArgs) -> Result<ExitCode> {
+    let PhantomExportArgs { scenario, out } = args;
+    let (s, base) = load(&scenario)?;
+    let phantom = endotwin_sim::phantom::Phantom::from_config(&s.phantom, &base)
+        .with_context(|| format!("loading the phantom of {}", scenario.display()))?;
+    phantom.write_obj(&out)?;
+    let csv = out.with_extension("centreline.csv");
+    phantom.write_centreline_csv(&csv)?;
+    println!(
+        "wrote {} ({} vertices, {} triangles) and {}",
+        out.display(),
+        phantom.mesh.vertices.len(),
+        phantom.mesh.triangles.len(),
+        csv.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn phantom_check(args: PhantomCheckArgs) -> Result<ExitCode> {
+    let PhantomCheckArgs {
+        mesh,
+        centreline,
+        scale,
+        scope_diameter_m,
+        json,
+    } = args;
+    let d = scope_diameter_m.unwrap_or(endotwin_sim::config::EndoscopeConfig::default().diameter_m);
+    let r = endotwin::phantom_check::check(&mesh, centreline.as_deref(), scale, d)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", endotwin::phantom_check::format_report(&r));
+    }
+    Ok(if r.error.is_none() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn emulate(args: EmulateArgs) -> Result<ExitCode> {
+    let EmulateArgs {
+        scenario,
+        seed,
+        addresses,
+        out,
+        duration,
+        stop_file,
+        time_scale,
+        hyperion_port,
+        mjpeg_port,
+        free_run,
+    } = args;
+    let (s, base) = load(&scenario)?;
+    let opts = endotwin::emulate::EmulateOptions {
+        seed,
+        addresses,
+        out,
+        duration_s: duration,
+        stop_file,
+        time_scale,
+        hyperion_port,
+        mjpeg_port,
+        free_run,
+        ..Default::default()
+    };
+    let m = endotwin::emulate::run(&s, &base, &opts)?;
+    println!(
+        "emulator stopped ({}): world {:.1} s, progress {:.3} m (from {:.3}), max lag {:.0} ms",
+        m.stop_reason, m.world_time_s, m.progress_m, m.start_progress_m, m.max_lag_ms
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn robot(args: RobotArgs) -> Result<ExitCode> {
+    let RobotArgs {
+        config,
+        out,
+        insertion_goal,
+        time_limit,
+        rrd,
+        json,
+    } = args;
+    let mut cfg = endotwin::robot_config::RobotConfig::load(&config)?;
+    if let Some(g) = insertion_goal {
+        anyhow::ensure!(
+            g.is_finite() && g > 0.0,
+            "--insertion-goal must be positive, got {g}"
+        );
+        cfg.goal.insertion_m = Some(g);
+    }
+    if let Some(t) = time_limit {
+        anyhow::ensure!(
+            t.is_finite() && t > 0.0,
+            "--time-limit must be positive, got {t}"
+        );
+        cfg.goal.time_limit_s = t;
+    }
+    let base = Scenario::base_dir(&config);
+    let recorder = match &rrd {
+        Some(p) => Some(
+            Box::new(endotwin::robot::RrdSessionRecorder::create(p, &cfg)?)
+                as Box<dyn endotwin::robot::SessionRecorder>,
+        ),
+        None => None,
+    };
+    let r = endotwin::robot::run(
+        &cfg,
+        &base,
+        endotwin::robot::RobotOptions {
+            out: out.clone(),
+            recorder,
+            ..Default::default()
+        },
+    )?;
+    let m = &r.metrics;
+    if json {
+        println!("{}", serde_json::to_string_pretty(m)?);
+    } else {
+        println!(
+            "{} [{} | depth {}]: {}",
+            m.name,
+            m.method,
+            m.depth_source,
+            if m.success { "SUCCESS" } else { "FAILED" }
+        );
+        println!("  reason            {}", m.reason);
+        println!(
+            "  time              {:.1} s control time, {} steps, insertion q3 {:.4} m",
+            m.t_in_s, m.steps, m.encoder_insertion_m
+        );
+        println!(
+            "  ||e||             {:.2} +- {:.2} px",
+            m.e_px.mean, m.e_px.std
+        );
+        println!(
+            "  FBG energy        mean {:.4} J, max {:.4} J",
+            m.fbg_energy_j.mean, m.fbg_energy_j.max
+        );
+        println!(
+            "  clock             {} overruns (max {:.1} ms late, {} slips), time scale {}",
+            m.clock.overruns, m.clock.max_late_ms, m.clock.slips, m.time_scale
+        );
+        println!("  devices           {} frames, {} FBG samples; errors ridden through: camera {}, fbg {}, motor retries {}", m.camera_frames, m.fbg_samples, m.camera_errors, m.fbg_errors, m.motor_retries);
+    }
+    Ok(if m.success {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn depth_eval(args: DepthEvalArgs) -> Result<ExitCode> {
+    let DepthEvalArgs {
+        json,
+        frames,
+        model,
+        threads,
+    } = args;
+    let r = endotwin::depth_eval::run(&endotwin::depth_eval::EvalOptions {
+        frames,
+        model,
+        threads,
+    })?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", r.summary());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn faults(args: FaultsArgs) -> Result<ExitCode> {
+    let FaultsArgs {
+        scenario,
+        advance_m,
+        only,
+        json,
+    } = args;
+    let (s, base) = load(&scenario)?;
+    endotwin::guard::install_interrupt_handler()?;
+    let t = endotwin::fault_table::TableConfig {
+        advance_m,
+        ..Default::default()
+    };
+    let mut rows = vec![];
+    for f in endotwin::fault_table::fault_names() {
+        if !only.is_empty() && !only.iter().any(|o| o == f) {
+            continue;
+        }
+        if endotwin::guard::interrupted() {
+            break;
+        }
+        let row = endotwin::fault_table::run_row(&s, &base, f, &t)?;
+        eprintln!("faults: {:<20} {} ({})", row.fault, row.outcome, row.reason);
+        rows.push(row);
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", endotwin::fault_table::format_table(&rows));
+    }
+    Ok(if endotwin::fault_table::pass(&rows) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
