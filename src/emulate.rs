@@ -410,15 +410,7 @@ struct TruthRow {
 /// Runs the emulator until a stop; returns the ground-truth metrics (also written to
 /// `out/truth.json`).
 pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Result<TruthMetrics> {
-    if !(opts.time_scale.is_finite() && opts.time_scale > 0.0 && opts.time_scale <= 1.0) {
-        anyhow::bail!("--time-scale must be in (0, 1], got {}", opts.time_scale);
-    }
-    if !(opts.grating_window_nm.is_finite() && opts.grating_window_nm > 0.0) {
-        anyhow::bail!(
-            "--grating-window-nm must be positive, got {}",
-            opts.grating_window_nm
-        );
-    }
+    check_options(opts)?;
     let mut s = scenario.clone();
     if let Some(seed) = opts.seed {
         s.seed = seed;
@@ -436,79 +428,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     let out = absolute(&opts.out);
 
     // The devices.
-    let motors = Arc::new(Mutex::new(MotorShared::default()));
-    // The instrument's acquisition buffer (2 s at 1 kHz): the streaming port sends all of it.
-    let peaks = Arc::new(Mutex::new(PeakBuffer::new(2000)));
-    let frames = Arc::new(Mutex::new(None));
-    let lo = |port| SocketAddr::from(([127, 0, 0, 1], port));
-    let link = || PeakLink {
-        buffer: peaks.clone(),
-        channels: wdm.n_cores() as u32,
-        max_peaks: wdm.n_gratings() as u32,
-    };
-    let hopts = HyperionServerOptions {
-        scan_speed_hz: s.fbg.rate_hz.round() as u32,
-        ..Default::default()
-    };
-    let hyperion = match HyperionServer::bind_pair(
-        lo(opts.hyperion_port),
-        lo(if opts.hyperion_port == 0 {
-            0
-        } else {
-            opts.hyperion_port.wrapping_add(1)
-        }),
-        link(),
-        hopts.clone(),
-    ) {
-        Ok(h) => h,
-        Err(e) if opts.hyperion_port != 0 && e.kind() == std::io::ErrorKind::AddrInUse => {
-            let h = HyperionServer::bind_pair(lo(0), lo(0), link(), hopts)
-                .context("binding the Hyperion server on ephemeral ports")?;
-            eprintln!(
-                "endotwin emulate: the Hyperion ports {} / {} are taken ({e}); serving on {} / {} instead (vendor tools: pass these ports)",
-                opts.hyperion_port,
-                opts.hyperion_port.wrapping_add(1),
-                h.command_addr().port(),
-                h.stream_addr().port()
-            );
-            h
-        }
-        Err(e) => {
-            return Err(e).with_context(|| {
-                format!(
-                    "binding the Hyperion server on ports {} / {}",
-                    opts.hyperion_port,
-                    opts.hyperion_port.wrapping_add(1)
-                )
-            })
-        }
-    };
-    let mjpeg = MjpegServer::bind(
-        lo(opts.mjpeg_port),
-        FrameLink(frames.clone()),
-        MjpegServerOptions {
-            quality: opts.jpeg_quality,
-            ..Default::default()
-        },
-    )
-    .context("binding the MJPEG server")?;
-    let (mut master, pty) =
-        open_pty().context("opening a pseudo-terminal for the Dynamixel bus")?;
-    let bus_stop = Arc::new(AtomicBool::new(false));
-    let bus_thread = {
-        let (motors, bus_stop) = (motors.clone(), bus_stop.clone());
-        std::thread::Builder::new()
-            .name("dynamixel-bus".into())
-            .spawn(move || {
-                let mut dev = DynamixelDevice::new(&SERVO_IDS, ServoLink(motors));
-                while !bus_stop.load(Ordering::SeqCst) {
-                    if let Err(e) = dev.serve(&mut master, &bus_stop) {
-                        tracing::warn!("dynamixel bus: {e}; serving again");
-                        std::thread::sleep(Duration::from_millis(20));
-                    }
-                }
-            })?
-    };
+    let devices = Devices::start(&s, opts, &wdm)?;
 
     // The state at t = 0, published before the addresses so that a client finds data at once.
     let first_frame =
@@ -526,7 +446,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
     if let Some(sample) = &first_sample {
         initial_fbg += 1;
-        if let Ok(mut g) = peaks.lock() {
+        if let Ok(mut g) = devices.peaks.lock() {
             g.push(peak_frame(
                 sample,
                 &twin_cal,
@@ -540,84 +460,27 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     // acquisitions follow it.
     let mut hold_acq_ns = acq_period_ns;
     let st0 = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if let Ok(mut g) = motors.lock() {
+    if let Ok(mut g) = devices.motors.lock() {
         for k in 0..3 {
             g.ticks[k] = units.position_ticks(k, st0.position[k]).round() as i32;
         }
     }
-    if let (Some(f), Ok(mut g)) = (&first_frame, frames.lock()) {
+    if let (Some(f), Ok(mut g)) = (&first_frame, devices.frames.lock()) {
         *g = Some(f.clone());
     }
 
     // The addresses, the calibration sheet and a robot.toml.
-    let cal_path = out.join("fbg-calibration.json");
-    write_atomic(&cal_path, &serde_json::to_string_pretty(&wdm)?)?;
-    let robot_toml = out.join("robot.toml");
-    let a = Addresses {
-        hyperion_command: hyperion.command_addr().to_string(),
-        hyperion_stream: hyperion.stream_addr().to_string(),
-        dynamixel_port: pty.clone(),
-        dynamixel_ids: SERVO_IDS,
-        zero_ticks: ZERO_TICKS,
-        wheel_radius_m: s.wheels.radius_m,
-        mjpeg_url: format!("http://{}/stream", mjpeg.addr()),
-        camera_intrinsics: twin.intrinsics(),
-        fbg_calibration: cal_path.clone(),
-        robot_toml: robot_toml.clone(),
-        time_scale: opts.time_scale,
-        pid: std::process::id(),
-    };
-    let rc = robot_config_for(&s, &a);
-    let rc_text = toml::to_string(&rc).context("writing robot.toml")?;
-    write_atomic(
-        &robot_toml,
-        &format!(
-            "# robot.toml for `endotwin emulate` of scenario `{}` (add a [goal] table).\n{rc_text}",
-            s.name
-        ),
-    )?;
-    let addresses_path = opts
-        .addresses
-        .clone()
-        .unwrap_or_else(|| out.join("addresses.json"));
-    let addr_text = if addresses_path.extension().is_some_and(|e| e == "toml") {
-        toml::to_string(&a)?
-    } else {
-        serde_json::to_string_pretty(&a)?
-    };
-    write_atomic(&addresses_path, &addr_text)?;
-    println!(
-        "endotwin emulate: scenario `{}` (seed {}), world at {} x wall-clock time",
-        s.name, s.seed, opts.time_scale
-    );
-    println!(
-        "  [fbg]     command = \"{}\"  stream = \"{}\"  calibration = \"{}\"",
-        a.hyperion_command,
-        a.hyperion_stream,
-        cal_path.display()
-    );
-    println!(
-        "  [motors]  port = \"{}\"  ids = {:?}  zero_ticks = {:?}  wheel_radius_m = {}",
-        pty.display(),
-        SERVO_IDS,
-        ZERO_TICKS,
-        a.wheel_radius_m
-    );
-    println!("  [camera]  kind = \"mjpeg\"  url = \"{}\"", a.mjpeg_url);
-    println!("  [clock]   time_scale = {}", opts.time_scale);
-    println!(
-        "  complete robot configuration: {}  (addresses: {})",
-        robot_toml.display(),
-        addresses_path.display()
-    );
-    println!(
-        "  stop with Ctrl-C{}",
-        opts.stop_file
-            .as_ref()
-            .map(|f| format!(" or by creating {}", f.display()))
-            .unwrap_or_default()
-    );
-    let _ = std::io::stdout().flush();
+    publish_addresses(&s, opts, &out, &wdm, &devices, &twin)?;
+    let Devices {
+        motors,
+        peaks,
+        frames,
+        hyperion,
+        mjpeg,
+        bus_stop,
+        bus_thread,
+        ..
+    } = devices;
 
     // The world loop.
     let dt_ns = Stamp::ns_from_seconds(s.physics.dt_s).max(1);
@@ -820,6 +683,226 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
     m.progress_m = end.progress_m;
     m.insertion_m = end.insertion_m;
     m.q3_m = end.q[2];
+    session_truth(&mut m, &rows, frame_period_ns);
+    let csv = truth_csv(&rows);
+    write_atomic(&out.join("truth.csv"), &csv)?;
+    write_atomic(&out.join("truth.json"), &serde_json::to_string_pretty(&m)?)?;
+    if m.max_lag_ms > 2.0 * frame_period_ns as f64 * 1e-6 {
+        eprintln!(
+            "warning: the emulated world fell behind the wall clock by up to {:.0} ms ({:.1} s of world time more than two frames behind): this machine cannot simulate at --time-scale {}; lower it (and the robot's clock.time_scale)",
+            m.max_lag_ms, m.behind_s, opts.time_scale
+        );
+    }
+    Ok(m)
+}
+
+/// Refuses a time scale outside (0, 1] and a grating window that is not positive.
+fn check_options(opts: &EmulateOptions) -> Result<()> {
+    if !(opts.time_scale.is_finite() && opts.time_scale > 0.0 && opts.time_scale <= 1.0) {
+        anyhow::bail!("--time-scale must be in (0, 1], got {}", opts.time_scale);
+    }
+    if !(opts.grating_window_nm.is_finite() && opts.grating_window_nm > 0.0) {
+        anyhow::bail!(
+            "--grating-window-nm must be positive, got {}",
+            opts.grating_window_nm
+        );
+    }
+    Ok(())
+}
+
+/// The emulated devices: the Dynamixel bus (a thread on a pseudo-terminal), the Hyperion
+/// interrogator and the MJPEG camera, with the state they serve.
+struct Devices {
+    motors: Arc<Mutex<MotorShared>>,
+    peaks: Arc<Mutex<PeakBuffer>>,
+    frames: Arc<Mutex<Option<CameraFrame>>>,
+    hyperion: HyperionServer<PeakLink>,
+    mjpeg: MjpegServer,
+    pty: PathBuf,
+    bus_stop: Arc<AtomicBool>,
+    bus_thread: std::thread::JoinHandle<()>,
+}
+
+impl Devices {
+    /// Binds the servers (the Hyperion ports falling back to ephemeral ones when taken) and
+    /// starts the bus thread.
+    fn start(s: &Scenario, opts: &EmulateOptions, wdm: &FbgCalibration) -> Result<Devices> {
+        let motors = Arc::new(Mutex::new(MotorShared::default()));
+        // The instrument's acquisition buffer (2 s at 1 kHz): the streaming port sends all of it.
+        let peaks = Arc::new(Mutex::new(PeakBuffer::new(2000)));
+        let frames = Arc::new(Mutex::new(None));
+        let lo = |port| SocketAddr::from(([127, 0, 0, 1], port));
+        let link = || PeakLink {
+            buffer: peaks.clone(),
+            channels: wdm.n_cores() as u32,
+            max_peaks: wdm.n_gratings() as u32,
+        };
+        let hopts = HyperionServerOptions {
+            scan_speed_hz: s.fbg.rate_hz.round() as u32,
+            ..Default::default()
+        };
+        let hyperion = match HyperionServer::bind_pair(
+            lo(opts.hyperion_port),
+            lo(if opts.hyperion_port == 0 {
+                0
+            } else {
+                opts.hyperion_port.wrapping_add(1)
+            }),
+            link(),
+            hopts.clone(),
+        ) {
+            Ok(h) => h,
+            Err(e) if opts.hyperion_port != 0 && e.kind() == std::io::ErrorKind::AddrInUse => {
+                let h = HyperionServer::bind_pair(lo(0), lo(0), link(), hopts)
+                    .context("binding the Hyperion server on ephemeral ports")?;
+                eprintln!(
+                    "endotwin emulate: the Hyperion ports {} / {} are taken ({e}); serving on {} / {} instead (vendor tools: pass these ports)",
+                    opts.hyperion_port,
+                    opts.hyperion_port.wrapping_add(1),
+                    h.command_addr().port(),
+                    h.stream_addr().port()
+                );
+                h
+            }
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!(
+                        "binding the Hyperion server on ports {} / {}",
+                        opts.hyperion_port,
+                        opts.hyperion_port.wrapping_add(1)
+                    )
+                })
+            }
+        };
+        let mjpeg = MjpegServer::bind(
+            lo(opts.mjpeg_port),
+            FrameLink(frames.clone()),
+            MjpegServerOptions {
+                quality: opts.jpeg_quality,
+                ..Default::default()
+            },
+        )
+        .context("binding the MJPEG server")?;
+        let (mut master, pty) =
+            open_pty().context("opening a pseudo-terminal for the Dynamixel bus")?;
+        let bus_stop = Arc::new(AtomicBool::new(false));
+        let bus_thread = {
+            let (motors, bus_stop) = (motors.clone(), bus_stop.clone());
+            std::thread::Builder::new()
+                .name("dynamixel-bus".into())
+                .spawn(move || {
+                    let mut dev = DynamixelDevice::new(&SERVO_IDS, ServoLink(motors));
+                    while !bus_stop.load(Ordering::SeqCst) {
+                        if let Err(e) = dev.serve(&mut master, &bus_stop) {
+                            tracing::warn!("dynamixel bus: {e}; serving again");
+                            std::thread::sleep(Duration::from_millis(20));
+                        }
+                    }
+                })?
+        };
+        Ok(Devices {
+            motors,
+            peaks,
+            frames,
+            hyperion,
+            mjpeg,
+            pty,
+            bus_stop,
+            bus_thread,
+        })
+    }
+}
+
+/// Writes the calibration sheet, a robot.toml and the addresses file, and prints the
+/// addresses for a robot's configuration.
+fn publish_addresses(
+    s: &Scenario,
+    opts: &EmulateOptions,
+    out: &Path,
+    wdm: &FbgCalibration,
+    devices: &Devices,
+    twin: &Twin,
+) -> Result<()> {
+    let Devices {
+        hyperion,
+        mjpeg,
+        pty,
+        ..
+    } = devices;
+    let cal_path = out.join("fbg-calibration.json");
+    write_atomic(&cal_path, &serde_json::to_string_pretty(wdm)?)?;
+    let robot_toml = out.join("robot.toml");
+    let a = Addresses {
+        hyperion_command: hyperion.command_addr().to_string(),
+        hyperion_stream: hyperion.stream_addr().to_string(),
+        dynamixel_port: pty.clone(),
+        dynamixel_ids: SERVO_IDS,
+        zero_ticks: ZERO_TICKS,
+        wheel_radius_m: s.wheels.radius_m,
+        mjpeg_url: format!("http://{}/stream", mjpeg.addr()),
+        camera_intrinsics: twin.intrinsics(),
+        fbg_calibration: cal_path.clone(),
+        robot_toml: robot_toml.clone(),
+        time_scale: opts.time_scale,
+        pid: std::process::id(),
+    };
+    let rc = robot_config_for(s, &a);
+    let rc_text = toml::to_string(&rc).context("writing robot.toml")?;
+    write_atomic(
+        &robot_toml,
+        &format!(
+            "# robot.toml for `endotwin emulate` of scenario `{}` (add a [goal] table).\n{rc_text}",
+            s.name
+        ),
+    )?;
+    let addresses_path = opts
+        .addresses
+        .clone()
+        .unwrap_or_else(|| out.join("addresses.json"));
+    let addr_text = if addresses_path.extension().is_some_and(|e| e == "toml") {
+        toml::to_string(&a)?
+    } else {
+        serde_json::to_string_pretty(&a)?
+    };
+    write_atomic(&addresses_path, &addr_text)?;
+    println!(
+        "endotwin emulate: scenario `{}` (seed {}), world at {} x wall-clock time",
+        s.name, s.seed, opts.time_scale
+    );
+    println!(
+        "  [fbg]     command = \"{}\"  stream = \"{}\"  calibration = \"{}\"",
+        a.hyperion_command,
+        a.hyperion_stream,
+        cal_path.display()
+    );
+    println!(
+        "  [motors]  port = \"{}\"  ids = {:?}  zero_ticks = {:?}  wheel_radius_m = {}",
+        pty.display(),
+        SERVO_IDS,
+        ZERO_TICKS,
+        a.wheel_radius_m
+    );
+    println!("  [camera]  kind = \"mjpeg\"  url = \"{}\"", a.mjpeg_url);
+    println!("  [clock]   time_scale = {}", opts.time_scale);
+    println!(
+        "  complete robot configuration: {}  (addresses: {})",
+        robot_toml.display(),
+        addresses_path.display()
+    );
+    println!(
+        "  stop with Ctrl-C{}",
+        opts.stop_file
+            .as_ref()
+            .map(|f| format!(" or by creating {}", f.display()))
+            .unwrap_or_default()
+    );
+    let _ = std::io::stdout().flush();
+    Ok(())
+}
+
+/// Ground truth over the session, from the first to the last frame with motion commanded:
+/// its duration, the tip path, the contact force, energies and penetration.
+fn session_truth(m: &mut TruthMetrics, rows: &[TruthRow], frame_period_ns: u64) {
     let first = rows.iter().position(|r| r.active);
     let last = rows.iter().rposition(|r| r.active);
     let dt_s = frame_period_ns as f64 * 1e-9;
@@ -843,8 +926,12 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         }
         m.max_penetration_mm = pen * 1e3;
     }
+}
+
+/// `truth.csv`: one row per frame.
+fn truth_csv(rows: &[TruthRow]) -> String {
     let mut csv = String::from("t_ns,active,q1_rad,q2_rad,q3_m,tip_x_m,tip_y_m,tip_z_m,progress_m,insertion_m,max_contact_n,max_penetration_m,bending_j,torsion_j\n");
-    for r in &rows {
+    for r in rows {
         csv.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.t_ns,
@@ -863,15 +950,7 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
             r.torsion_j
         ));
     }
-    write_atomic(&out.join("truth.csv"), &csv)?;
-    write_atomic(&out.join("truth.json"), &serde_json::to_string_pretty(&m)?)?;
-    if m.max_lag_ms > 2.0 * frame_period_ns as f64 * 1e-6 {
-        eprintln!(
-            "warning: the emulated world fell behind the wall clock by up to {:.0} ms ({:.1} s of world time more than two frames behind): this machine cannot simulate at --time-scale {}; lower it (and the robot's clock.time_scale)",
-            m.max_lag_ms, m.behind_s, opts.time_scale
-        );
-    }
-    Ok(m)
+    csv
 }
 
 #[cfg(test)]
