@@ -99,9 +99,10 @@
 //! # Adapters
 //!
 //! The environment variable `ENDOTWIN_ADAPTER` (`auto`, `gl`, `vulkan`) takes precedence over
-//! [`CameraConfig::adapter`](crate::config::CameraConfig::adapter). `auto` prefers a hardware GPU (Vulkan before GL), else a
-//! software rasteriser (GL's llvmpipe before Vulkan's lavapipe, measured slightly faster). The choice is logged with `tracing`.
-
+//! [`CameraConfig::adapter`](crate::config::CameraConfig::adapter). `auto` prefers a hardware
+//! GPU (Vulkan before GL), else a software rasteriser (GL's llvmpipe before Vulkan's lavapipe,
+//! measured slightly faster). The choice is logged with `tracing`.
+//!
 //! # Modules
 //!
 //! [`Renderer`] (in `renderer`) builds on, in dependency order: `error` ([`RenderError`]),

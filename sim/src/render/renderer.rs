@@ -4,7 +4,6 @@
 //! module doc).
 
 use std::mem::ManuallyDrop;
-use std::sync::{Arc, Mutex};
 
 use endotwin_hal::{CameraFrame, CameraIntrinsics, Stamp};
 use nalgebra::Isometry3;
@@ -47,13 +46,14 @@ fn lod_rule(
 
 /// The headless camera renderer for one phantom.
 pub struct Renderer {
-    /// Every wgpu object, dropped under [`GPU_ACCESS`](super::driver_lock::GPU_ACCESS) (see there).
+    /// Every wgpu object, dropped under
+    /// [`GPU_ACCESS`](super::driver_lock::GPU_ACCESS) (see there).
     gpu: ManuallyDrop<Gpu>,
     /// Triangles of the phantom's mesh (the index buffer holds the coarse levels after them).
     mesh_triangles: usize,
     /// Triangles drawn for the last frame.
     last_drawn: usize,
-    /// The distance culling of the next frame, m (see the module doc).
+    /// The distance culling of the next frame, m (see [`distance_cull`]).
     far_cull_m: f64,
     /// Frames drawn twice.
     redraws: u64,
@@ -66,7 +66,7 @@ pub struct Renderer {
     fov_mask_radius_frac: Option<f64>,
     uniforms: Uniforms,
     adapter: AdapterDescription,
-    errors: Arc<Mutex<Vec<String>>>,
+    errors: adapter::ErrorLog,
 }
 
 impl Drop for Renderer {
