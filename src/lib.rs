@@ -50,6 +50,7 @@ pub mod robot_config;
 pub mod runner;
 pub mod safety;
 pub mod scenario;
+pub mod series;
 pub mod stats;
 pub mod trace;
 pub mod twin_run;
