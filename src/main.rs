@@ -731,38 +731,27 @@ fn validate(args: ValidateArgs) -> Result<ExitCode> {
 }
 
 fn validate_physics(json: bool) -> Result<ExitCode> {
-    let checks = endotwin_sim::validate_physics::run();
-    let ok = checks.iter().all(|c| c.pass);
-    if json {
-        println!("{}", serde_json::to_string_pretty(&checks)?);
-    } else {
-        for c in &checks {
-            println!(
-                "{:<48} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
-                c.name,
-                c.measured,
-                c.expected,
-                c.rel_error * 100.0,
-                if c.pass { "ok" } else { "FAIL" }
-            );
-        }
-    }
-    Ok(if ok {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    })
+    report_checks(&endotwin_sim::validate_physics::run(), 48, json)
 }
 
 fn validate_tissue(json: bool) -> Result<ExitCode> {
-    let checks = endotwin_sim::validate_tissue::run();
+    report_checks(&endotwin_sim::validate_tissue::run(), 66, json)
+}
+
+/// Prints validation checks (JSON, or one line each with names padded to `name_width`); exit
+/// status 1 when any failed.
+fn report_checks(
+    checks: &[endotwin_sim::validate_physics::Check],
+    name_width: usize,
+    json: bool,
+) -> Result<ExitCode> {
     let ok = checks.iter().all(|c| c.pass);
     if json {
         println!("{}", serde_json::to_string_pretty(&checks)?);
     } else {
-        for c in &checks {
+        for c in checks {
             println!(
-                "{:<66} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
+                "{:<name_width$} measured {:>12.6e} expected {:>12.6e} rel {:>8.3} % {}",
                 c.name,
                 c.measured,
                 c.expected,

@@ -1192,10 +1192,12 @@ mod tests {
         assert!(best.0 < 0.003 && (best.1 - 0.0015).abs() < 1e-4, "{best:?}");
     }
 
-    #[test]
-    fn deformed_rings_stay_cross_sections_of_the_bent_tube() {
-        // A mobile colon bent by a 3 N lateral load: every drawn wall vertex lies at the lumen
-        // radius from the deformed centreline (the contact law's wall), within 2 %.
+    /// A wall vertex's (arc length, angle bin, rest radial vector), as `Colon::vertex_params` gives.
+    type VertexParam = (f64, usize, [f64; 3]);
+
+    /// A 1.2 m mobile colon (soft tethers) after 6 s under a steady 3 N lateral load at 0.6 m:
+    /// the phantom, the colon and the wall mesh's vertex parameters.
+    fn colon_bent_at_the_middle() -> (crate::phantom::Phantom, Colon, Vec<VertexParam>) {
         let p = straight_phantom(1.2).unwrap();
         let mut colon = Colon::new(
             &p.centreline,
@@ -1211,6 +1213,14 @@ mod tests {
             colon.apply_load(0.6, [3.0, 0.0, 0.0]);
             colon.step();
         }
+        (p, colon, params)
+    }
+
+    #[test]
+    fn deformed_rings_stay_cross_sections_of_the_bent_tube() {
+        // A mobile colon bent by a 3 N lateral load: every drawn wall vertex lies at the lumen
+        // radius from the deformed centreline (the contact law's wall), within 2 %.
+        let (p, colon, params) = colon_bent_at_the_middle();
         let turn = {
             let u = colon.displacements();
             let h = 1.2 / (u.len() - 1) as f64;
@@ -1245,21 +1255,7 @@ mod tests {
         // outer wedge sits outside the drawn tube and sees a black frame: every triangle's
         // centroid and edge midpoints on the outer side near the hinge lie at least 97 % of the
         // lumen radius from the deformed centreline.
-        let p = straight_phantom(1.2).unwrap();
-        let mut colon = Colon::new(
-            &p.centreline,
-            &TissueConfig {
-                tether_stiffness_n_per_m2: 100.0,
-                ..compliant()
-            },
-            0.002,
-        )
-        .unwrap();
-        let params = colon.vertex_params(&p.mesh);
-        for _ in 0..3000 {
-            colon.apply_load(0.6, [3.0, 0.0, 0.0]);
-            colon.step();
-        }
+        let (p, colon, params) = colon_bent_at_the_middle();
         let (b0, b1) = (
             colon.centreline().tangent_at(0.55),
             colon.centreline().tangent_at(0.65),
