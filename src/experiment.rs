@@ -379,14 +379,8 @@ pub struct Clinical {
 impl Clinical {
     /// From a run's metrics and trace (CSV with [`twin_run::TRACE_HEADER`]).
     pub fn from_run(m: &Metrics, trace: &str, full_goal: bool) -> Result<Clinical> {
-        let mut lines = trace.lines();
-        let header: Vec<&str> = lines.next().context("empty trace")?.split(',').collect();
-        let col = |name: &str| {
-            header
-                .iter()
-                .position(|h| *h == name)
-                .with_context(|| format!("trace has no column `{name}`"))
-        };
+        let (header, lines) = crate::trace::TraceHeader::split(trace)?;
+        let col = |name: &str| header.col(name);
         let (ct, cf, cb, ctr, croi, ccmd, cmode, cins, cprog) = (
             col("t_ns")?,
             col("max_contact_n")?,

@@ -1,7 +1,7 @@
 //! A trial's time series read back from its trace (the Fig. 7 columns): what the benchmark
 //! ([`crate::experiment`]) collects and the plots ([`crate::plots`]) draw.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::Serialize;
 
 /// Time series of one trial for the Fig. 7 plots (every step).
@@ -23,14 +23,8 @@ impl Series {
     /// Reads the columns from a run's trace (CSV with [`crate::twin_run::TRACE_HEADER`]).
     /// `half_width_px` converts pixel errors to normalised units; `mm_per_unit` to mm.
     pub fn from_trace(trace: &str, half_width_px: f64, mm_per_unit: f64) -> Result<Series> {
-        let mut lines = trace.lines();
-        let header: Vec<&str> = lines.next().context("empty trace")?.split(',').collect();
-        let col = |name: &str| {
-            header
-                .iter()
-                .position(|h| *h == name)
-                .with_context(|| format!("trace has no column `{name}`"))
-        };
+        let (header, lines) = crate::trace::TraceHeader::split(trace)?;
+        let col = |name: &str| header.col(name);
         let (ct, ceu, cev, csf, cb, ctr) = (
             col("t_ns")?,
             col("e_u_px")?,

@@ -4,6 +4,7 @@
 //! [`TRACE_HEADER`] (checked by a test), and every value is written as Rust's `Display` writes
 //! it (shortest round-trip decimal, no exponent), an absent value as an empty field.
 
+use anyhow::{Context, Result};
 use serde::{Serialize, Serializer};
 
 /// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
@@ -198,6 +199,28 @@ impl TraceRow {
             .expect("a trace row serialises");
         let text = String::from_utf8(w.into_inner().expect("in memory")).expect("UTF-8");
         text.lines().next().unwrap_or_default().to_string()
+    }
+}
+
+/// A trace's header, to find its columns by name (for readers of `trace.csv`).
+pub struct TraceHeader<'a> {
+    names: Vec<&'a str>,
+}
+
+impl<'a> TraceHeader<'a> {
+    /// Splits a trace into its header and its data rows.
+    pub fn split(trace: &'a str) -> Result<(Self, std::str::Lines<'a>)> {
+        let mut lines = trace.lines();
+        let names = lines.next().context("empty trace")?.split(',').collect();
+        Ok((Self { names }, lines))
+    }
+
+    /// The index of column `name`.
+    pub fn col(&self, name: &str) -> Result<usize> {
+        self.names
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("trace has no column `{name}`"))
     }
 }
 
