@@ -17,7 +17,7 @@ use std::collections::VecDeque;
 use std::ops::{Deref, DerefMut};
 
 use endotwin_hal::{
-    Camera, CameraFrame, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
+    Camera, CameraFrame, DeviceError, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
 };
 use endotwin_sim::rng::SimRng;
 use endotwin_sim::twin::Twin;
@@ -572,7 +572,39 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
                 t.t_ns
             );
         }
+        // Delayed commands reach the motors at their due time, between control steps (to the
+        // twin's physics step), not at the next command: a latency shorter than a frame
+        // period is then the latency it names, not one period.
+        while let Some(&(due, _)) = self.queue.front() {
+            if due > t.t_ns {
+                break;
+            }
+            if due > self.now_ns {
+                self.now_ns = due;
+                self.apply_mechanical_faults();
+                self.inner.advance_to(Stamp::new(due, t.seq))?;
+            }
+            if let Some((_, cmd)) = self.queue.pop_front() {
+                Motors::command(&mut self.inner, &cmd).map_err(|e| {
+                    PlantError(format!("{}: delayed command: {e}", e.device()))
+                })?;
+            }
+        }
         self.now_ns = t.t_ns;
+        self.apply_mechanical_faults();
+        self.inner.advance_to(t)
+    }
+
+    /// The wrapped plant's: its stamp is the rendered frame's, so a dropped frame leaves it
+    /// unused and a frozen one (restamped) still gets the truth of the frame rendered now.
+    fn given_depth(&self) -> Option<endotwin_controller::GivenDepth<'_>> {
+        self.inner.given_depth()
+    }
+}
+
+impl<P: Plant + FaultHooks> FaultyPlant<P> {
+    /// Wheel slip and motor stall as they stand at `now_ns`, applied to the plant on a change.
+    fn apply_mechanical_faults(&mut self) {
         let slip = self.is_on(FaultKind::WheelSlip);
         if self.grip_applied != Some(slip) && (slip || self.grip_applied.is_some()) {
             self.inner
@@ -585,13 +617,6 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
             self.stall_emulated = !self.inner.set_motor_stalled(axis, stall) && stall;
             self.stall_applied = Some(stall);
         }
-        self.inner.advance_to(t)
-    }
-
-    /// The wrapped plant's: its stamp is the rendered frame's, so a dropped frame leaves it
-    /// unused and a frozen one (restamped) still gets the truth of the frame rendered now.
-    fn given_depth(&self) -> Option<endotwin_controller::GivenDepth<'_>> {
-        self.inner.given_depth()
     }
 }
 
@@ -731,6 +756,8 @@ impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
             } else {
                 0
             };
+            // Queued in order of issue; those due now go at once, the rest as the plant
+            // advances (`advance_to`).
             self.queue
                 .push_back((self.now_ns.saturating_add(delay), cmd));
             let mut due = None;
@@ -756,6 +783,46 @@ impl<P: Plant + FaultHooks> Motors for FaultyPlant<P> {
 mod tests {
     use super::*;
     use crate::field_docs::field_doc;
+
+    impl FaultHooks for crate::runner::tests::MockPlant {}
+
+    /// A latency shorter than the control period delays the command by that latency (to the
+    /// plant's time resolution), not until the next command.
+    #[test]
+    fn a_command_latency_takes_effect_at_its_due_time() {
+        let mut cfg = FaultsConfig::default();
+        cfg.command_latency = CommandLatency {
+            start_s: 0.0,
+            duration_s: 100.0,
+            rate_per_s: 0.0,
+            latency_s: 0.010,
+        };
+        let mut p = FaultyPlant::new(
+            crate::runner::tests::MockPlant::at_rest(),
+            &cfg,
+            1,
+            1_000_000_000,
+        );
+        let period = 33_333_333u64;
+        let mut cmd = MotorCommand::stop(Stamp::new(0, 0));
+        cmd.velocity = [1.0, 0.0, 0.0];
+        Motors::command(&mut p, &cmd).unwrap();
+        assert_eq!(p.inner().q[0], 0.0, "not applied at once");
+        p.advance_to(Stamp::new(period, 1)).unwrap();
+        // Moving from 10 ms to the period's end.
+        let moved = (period - 10_000_000) as f64 * 1e-9;
+        assert!(
+            (p.inner().q[0] - moved).abs() < 1e-12,
+            "q1 {} vs {moved}",
+            p.inner().q[0]
+        );
+        // A halt is immediate and drops what is queued.
+        Motors::command(&mut p, &MotorCommand::stop(Stamp::new(period, 1))).unwrap();
+        Motors::halt(&mut p).unwrap();
+        let q = p.inner().q[0];
+        p.advance_to(Stamp::new(2 * period, 2)).unwrap();
+        assert_eq!(p.inner().q[0], q);
+    }
 
     #[test]
     fn schedules_are_seeded_and_bounded() {

@@ -273,7 +273,7 @@ fn run_inner<P: Plant>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use endotwin_controller::depth::DepthKind;
     use endotwin_controller::{DepthError, DepthEstimator, DepthMap, NavigatorParams};
@@ -281,7 +281,7 @@ mod tests {
 
     #[derive(Debug, thiserror::Error)]
     #[error("mock")]
-    struct MockError;
+    pub(crate) struct MockError;
     impl DeviceError for MockError {
         fn kind(&self) -> ErrorKind {
             ErrorKind::Other
@@ -293,14 +293,28 @@ mod tests {
 
     /// A test plant: the lumen sits at a pixel that moves opposite to q (a linear image
     /// Jacobian), motors integrate the commanded velocity exactly.
-    struct MockPlant {
+    pub(crate) struct MockPlant {
         t_ns: u64,
-        q: [f64; 3],
+        pub(crate) q: [f64; 3],
         v: [f64; 3],
         halted: bool,
         commands: Vec<[f64; 3]>,
         /// The true depth of the last frame (dark is deep, as [`DarkIsDeep`] reads it).
         truth: Option<(Stamp, Vec<f32>)>,
+    }
+
+    impl MockPlant {
+        /// At q = 0, not moving, at t = 0.
+        pub(crate) fn at_rest() -> Self {
+            Self {
+                t_ns: 0,
+                q: [0.0; 3],
+                v: [0.0; 3],
+                halted: false,
+                commands: vec![],
+                truth: None,
+            }
+        }
     }
 
     impl Camera for MockPlant {
@@ -399,14 +413,7 @@ mod tests {
             ..Default::default()
         };
         let nav = Navigator::new(params, limits.clone(), Box::new(DarkIsDeep)).unwrap();
-        let plant = MockPlant {
-            t_ns: 0,
-            q: [0.0; 3],
-            v: [0.0; 3],
-            halted: false,
-            commands: vec![],
-            truth: None,
-        };
+        let plant = MockPlant::at_rest();
         (
             plant,
             nav,

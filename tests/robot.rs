@@ -10,9 +10,16 @@
 //! devices in two ways: servo velocity resolution (0.229 rpm = 0.024 rad/s at the pulleys,
 //! comparable to the controller's deflection commands) and camera latency (the robot sees the
 //! newest frame, 0 to 1 period old, through JPEG). The FBG stream carries every acquisition,
-//! as in the twin. The tolerances below are therefore bounds on physical
-//! consistency (where the scope ends up, how hard it pushed) rather than on the path taken;
-//! each states its measured value in the report and in the assertion message.
+//! as in the twin. The robot's command therefore reaches its motors some fraction of a frame
+//! period after the twin's would, and the controller is sensitive to that: on this scenario a
+//! twin run with 33 ms of command latency (`faults.command_latency`) has a mean image error
+//! 5 x the ideal run's and touches the wall (0.9 N), with 10 or 66 ms it is near the ideal's.
+//! So the references are the twin run (seeds s, s+1, s+2) and the twin run with a third, two
+//! thirds and all of a frame period of command latency (the robot's lies between 0 and one
+//! period), and the image error, contact force and tip path are bounded by that envelope.
+//! The tolerances are bounds on physical consistency (where the scope ends up, how hard it
+//! pushed) rather than on the path taken; each states its measured value in the report and in
+//! the assertion message.
 //!
 //! Processes are torn down on every exit path (a guard kills them on panic).
 
@@ -98,6 +105,41 @@ fn short_task1(dir: &Path) -> PathBuf {
     p
 }
 
+/// `scen` with every command reaching the motors `latency_s` late.
+fn with_command_latency(scen: &Path, latency_s: f64) -> PathBuf {
+    let text = fs::read_to_string(scen).unwrap()
+        + &format!(
+            "\n[faults.command_latency]\nstart_s = 0.0\nduration_s = 1.0e6\nlatency_s = {latency_s}\n"
+        );
+    let p = scen.with_file_name(format!("task1-short-latency-{:.0}ms.toml", latency_s * 1e3));
+    fs::write(&p, text).unwrap();
+    p
+}
+
+/// One reference twin run of the comparison.
+struct Reference {
+    what: String,
+    metrics: Value,
+}
+
+fn twin_run(scen: &Path, out: &Path, seed: Option<u64>, xdg: &str) -> Value {
+    let mut c = Command::new(BIN);
+    c.args(["run"]).arg(scen).arg("--out").arg(out);
+    if let Some(s) = seed {
+        c.args(["--seed", &s.to_string()]);
+    }
+    let st = c
+        .env("XDG_RUNTIME_DIR", xdg)
+        .status()
+        .expect("endotwin run");
+    assert!(
+        st.success(),
+        "endotwin run failed on {} (seed {seed:?})",
+        scen.display()
+    );
+    json(&out.join("metrics.json"))
+}
+
 /// The robot-against-emulator comparison runs in scaled real time: its figures depend on the
 /// CPU it gets, so the other closed-loop test of this binary does not run beside it. With the
 /// two side by side on a 2-core machine one run gave a robot mean ||e|| of 28 px (tolerance
@@ -114,40 +156,48 @@ fn robot_against_emulator_matches_the_twin_run() {
     let xdg = std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| dir.display().to_string());
 
     // 1. The twin run (deterministic): the reference.
-    let run_out = dir.join("run");
-    let st = Command::new(BIN)
-        .args(["run"])
-        .arg(&scen)
-        .arg("--out")
-        .arg(&run_out)
-        .env("XDG_RUNTIME_DIR", &xdg)
-        .status()
-        .expect("endotwin run");
-    assert!(st.success(), "endotwin run failed on the shortened Task 1");
-    let run = json(&run_out.join("metrics.json"));
+    let run = twin_run(&scen, &dir.join("run"), None, &xdg);
     let goal_q3 = f(&run, "encoder_insertion_m");
     let time_scale = (f(&run, "real_time_factor") / 3.0).clamp(0.1, 0.25);
-    // The twin's own spread of the tip path: the same run with the next two seeds (the
-    // camera's and the FBG's noise streams only; same start, phantom and friction).
+    // The envelope: the same run with the next two seeds (the camera's and the FBG's noise
+    // streams only; same start, phantom and friction), and with the robot's range of command
+    // latency (0 to one camera period).
     let seed = f(&run, "seed") as u64;
-    let mut l_et_runs = vec![f(&run, "l_et_mm")];
+    let period_s = 1.0 / 30.0;
+    let mut refs = vec![Reference {
+        what: format!("seed {seed}"),
+        metrics: run.clone(),
+    }];
     for k in 1..=2u64 {
         let out = dir.join(format!("run-seed{}", seed + k));
-        let st = Command::new(BIN)
-            .args(["run"])
-            .arg(&scen)
-            .arg("--out")
-            .arg(&out)
-            .args(["--seed", &(seed + k).to_string()])
-            .env("XDG_RUNTIME_DIR", &xdg)
-            .status()
-            .expect("endotwin run");
-        assert!(
-            st.success(),
-            "endotwin run failed on the shortened Task 1 with seed {}",
-            seed + k
+        refs.push(Reference {
+            what: format!("seed {}", seed + k),
+            metrics: twin_run(&scen, &out, Some(seed + k), &xdg),
+        });
+    }
+    for frac in [1.0 / 3.0, 2.0 / 3.0, 1.0f64] {
+        let lat = (frac * period_s * 1e3).floor() * 1e-3;
+        let out = dir.join(format!("run-latency-{:.0}ms", lat * 1e3));
+        refs.push(Reference {
+            what: format!("latency {:.0} ms", lat * 1e3),
+            metrics: twin_run(&with_command_latency(&scen, lat), &out, None, &xdg),
+        });
+    }
+    let l_et_runs: Vec<f64> = refs.iter().map(|r| f(&r.metrics, "l_et_mm")).collect();
+    let most = |path: &str| {
+        refs.iter()
+            .map(|r| f(&r.metrics, path))
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    for r in &refs {
+        eprintln!(
+            "reference twin run, {:<16} L_et {:6.1} mm, mean ||e|| {:5.2} px, mean contact force {:.3} N, max {:.3} N",
+            r.what,
+            f(&r.metrics, "l_et_mm"),
+            f(&r.metrics, "e_px.mean"),
+            f(&r.metrics, "contact_force_n.mean"),
+            f(&r.metrics, "contact_force_n.max"),
         );
-        l_et_runs.push(f(&json(&out.join("metrics.json")), "l_et_mm"));
     }
     let time_scale_arg = format!("{time_scale:.3}");
     eprintln!(
@@ -325,11 +375,6 @@ fn robot_against_emulator_matches_the_twin_run() {
         );
     }
     eprintln!(
-        "L_et of the twin runs with seeds {seed}, {}, {}: {l_et_runs:.1?} mm",
-        seed + 1,
-        seed + 2
-    );
-    eprintln!(
         "robot clock: {} overruns, max {:.1} ms late; emulator max lag {:.1} ms; robot wall {:.1} s",
         f(&rob, "clock.overruns"),
         f(&rob, "clock.max_late_ms"),
@@ -345,17 +390,17 @@ fn robot_against_emulator_matches_the_twin_run() {
         "final progress differs by {:.1} mm (tolerance 5 mm)",
         dp * 1e3
     );
-    // How hard it pushed: the mean contact force within 35 % (the robot's path differs; the
-    // wall it slides along is the same). The peak is one sample (measured 0.9 to 2.5 x the
-    // run's): it must stay below the safety limit the twin run enforces (5 N, Task 1's
-    // default), which the robot cannot measure.
+    // How hard it pushed: the mean contact force within 35 % of the envelope's largest (the
+    // robot's path differs; the wall it slides along is the same). The peak is one sample: it
+    // must stay below the safety limit the twin run enforces (5 N, Task 1's default), which
+    // the robot cannot measure.
     let (fr, fb) = (
-        f(&run, "contact_force_n.mean"),
+        most("contact_force_n.mean"),
         f(&truth, "contact_force_n.mean"),
     );
     assert!(
-        (fb - fr).abs() <= 0.35 * fr + 0.05,
-        "mean contact force {fb:.3} N vs {fr:.3} N (tolerance 35 %)"
+        fb <= 1.35 * fr + 0.05,
+        "mean contact force {fb:.3} N vs at most {fr:.3} N in the twin runs (tolerance 35 % + 0.05 N)"
     );
     let fb = f(&truth, "contact_force_n.max");
     assert!(
@@ -363,17 +408,13 @@ fn robot_against_emulator_matches_the_twin_run() {
         "max contact force {fb:.3} N reached the twin's safety limit 5 N"
     );
     assert!(
-        f(&truth, "max_penetration_mm") <= f(&run, "max_penetration_mm") + 0.5,
-        "penetration within 0.5 mm of the twin run's"
+        f(&truth, "max_penetration_mm") <= most("max_penetration_mm") + 0.5,
+        "penetration within 0.5 mm of the twin runs'"
     );
-    // The tip path, against the mean of the three twin runs. On a 40 mm goal it is mostly the
+    // The tip path, against the mean of the reference runs. On a 40 mm goal it is mostly the
     // adaptive servo's exploration while it learns the image Jacobian from zero weights, which
-    // is chaotic: the twin's own seeds spread it by about +-25 % (seeds 1-6: 167-265 mm, mean
-    // 215 mm). The hardware path only adds tip motion (quantised servo velocities, up to a
-    // frame of camera latency): measured 0.96-1.60 x the mean of seeds 1-3 (209.7 mm) over five
-    // robot runs (201-335 mm, four of them 1.37-1.60), so the bound is asymmetric: at most 2 x,
-    // and not below half (the robot cannot skip the motion the twin needs). Against one twin
-    // run within 50 % (the former test) the robot failed one run in five (1.61).
+    // is chaotic: seeds and latency spread it by about +-25 % (128-216 mm), so the bound is
+    // at most 2 x, and not below half (the robot cannot skip the motion the twin needs).
     let lr = l_et_runs.iter().sum::<f64>() / l_et_runs.len() as f64;
     let lb = f(&truth, "l_et_mm");
     assert!(
@@ -386,10 +427,12 @@ fn robot_against_emulator_matches_the_twin_run() {
         tb <= 3.0 * tr + 3.0,
         "T_in {tb:.1} s vs {tr:.1} s (tolerance 3 x + 3 s)"
     );
-    let (er, eb) = (f(&run, "e_px.mean"), f(&rob, "e_px.mean"));
+    // The image error within a quarter (plus 5 px) of the envelope's worst: the robot's
+    // latency is not known to the frame, and 33 ms of it alone multiplies the error by 5.
+    let (er, eb) = (most("e_px.mean"), f(&rob, "e_px.mean"));
     assert!(
-        eb <= 3.0 * er + 8.0,
-        "mean ||e|| {eb:.1} px vs {er:.1} px (tolerance 3 x + 8 px)"
+        eb <= 1.25 * er + 5.0,
+        "mean ||e|| {eb:.1} px vs at most {er:.1} px in the twin runs (tolerance 25 % + 5 px)"
     );
     // The robot's FBG (through the Hyperion protocol and the WDM plan) measures the twin's
     // true elastic energy of the same session: within 25 % plus 0.5 mJ.
