@@ -26,8 +26,8 @@
 //! session starts from the same state as `endotwin run` rather than from a scope that
 //! settled under gravity while the robot connected; `--free-run` runs it from launch.
 //!
-//! Outputs in `--out`: `addresses.json` (or `--addresses`), `robot.toml` (a complete robot
-//! configuration for these devices, without `[goal]`), `fbg-calibration.json`, and on exit
+//! Outputs in `--out`: `addresses.json` (or `--addresses`), `robot.toml` (the scenario with
+//! the `[hardware]` of these devices, without an insertion goal), `fbg-calibration.json`, and on exit
 //! `truth.json` (the twin's ground truth over the session) and `truth.csv` (per frame).
 
 use std::fs;
@@ -53,12 +53,11 @@ use endotwin_hal::{
 use endotwin_sim::twin::Twin;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::Stat;
-use crate::robot_config::{
-    CameraConfigRobot, CameraKind, ClockConfig, FbgConfig, FbgMode, MotorsConfig, RobotConfig,
-    RobotDepth, RobotGoal, RobotSafety,
+use crate::hardware::{
+    CameraDevice, CameraKind, ClockConfig, FbgDevice, FbgMode, HardwareConfig, MotorBus, Watchdog,
 };
-use crate::scenario::Scenario;
+use crate::metrics::Stat;
+use crate::scenario::{DepthSource, Scenario};
 
 /// Servo IDs of q1, q2, q3 on the emulated bus.
 pub const SERVO_IDS: [u8; 3] = [1, 2, 3];
@@ -135,7 +134,7 @@ pub struct Addresses {
     pub camera_intrinsics: CameraIntrinsics,
     /// The fibre calibration sheet.
     pub fbg_calibration: PathBuf,
-    /// A complete robot configuration for these devices (without `[goal]`).
+    /// The robot configuration for these devices: the scenario with their `[hardware]`.
     pub robot_toml: PathBuf,
     /// World seconds per wall-clock second.
     pub time_scale: f64,
@@ -327,62 +326,74 @@ fn absolute(p: &Path) -> PathBuf {
     std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
 }
 
-/// A robot configuration for the emulated devices, with the scenario's controller, limits,
-/// filter and elastic model, and the shading depth source.
-pub fn robot_config_for(s: &Scenario, a: &Addresses) -> RobotConfig {
-    let m = crate::twin_run::elastic_model(s);
-    RobotConfig {
-        name: format!("{}-emulated", s.name),
+/// The robot configuration for the emulated devices: the scenario itself (its controller,
+/// depth source, safety, goal, motor limits, camera, wheels and datasheet) with the
+/// `[hardware]` of these devices. The twin-only tables are left out of the file (the robot
+/// does not read them, and their relative paths would not resolve beside it); the oracle
+/// depth source, which no robot has, becomes shading.
+pub fn robot_config_for(s: &Scenario, a: &Addresses) -> Scenario {
+    let mut r = s.clone();
+    r.name = format!("{}-emulated", s.name);
+    if r.depth.source == DepthSource::Oracle {
+        r.depth.source = DepthSource::Shading;
+    }
+    r.hardware = Some(HardwareConfig {
         clock: ClockConfig {
-            rate_hz: s.twin.camera.fps,
             time_scale: a.time_scale,
             ..Default::default()
         },
-        goal: RobotGoal::default(),
-        safety: RobotSafety {
-            max_elastic_energy_j: s.safety.max_elastic_energy_j,
-            stop_insertion_energy_j: 0.8 * s.safety.max_elastic_energy_j,
-            lost_lumen_timeout_s: s.safety.lost_lumen_timeout_s,
-            lost_lumen_stop_insertion_s: s.safety.lost_lumen_timeout_s.min(2.0),
-            max_insertion_speed_m_s: s.safety.max_insertion_speed_m_s,
-            max_deflection_rad: s.safety.max_deflection_rad,
-            supervisor: s.safety.supervisor.clone(),
-            ..Default::default()
-        },
-        motors: MotorsConfig {
+        motors: MotorBus {
             port: a.dynamixel_port.clone(),
             baud: 57600,
             ids: a.dynamixel_ids,
-            wheel_radius_m: a.wheel_radius_m,
             zero_ticks: Some(a.zero_ticks),
             // Generous for a pseudo-terminal on a shared machine (a real bus answers in ~2 ms).
             timeout_s: 0.2,
             // The emulated servos' Velocity Limit (44): the XM430-W350's factory 350.
             max_velocity_units: endotwin_hal::emulator::dynamixel_device::FACTORY_VELOCITY_LIMIT,
             interpolate_ticks: true,
-            limits: s.twin.motors.clone(),
         },
-        fbg: FbgConfig {
+        fbg: FbgDevice {
             mode: FbgMode::Stream,
             command: a.hyperion_command.clone(),
             stream: a.hyperion_stream.clone(),
             calibration: a.fbg_calibration.clone(),
             timeout_s: 0.5,
         },
-        camera: CameraConfigRobot {
+        camera: CameraDevice {
             kind: CameraKind::Mjpeg,
             url: Some(a.mjpeg_url.clone()),
             device: None,
             fourcc: "MJPG".into(),
             timeout_s: 1.0,
-            intrinsics: a.camera_intrinsics.clone(),
-            fov_mask_radius_frac: s.twin.camera.fov_mask_radius_frac,
+            intrinsics: None,
         },
-        endoscope: m,
-        depth: RobotDepth::default(),
-        controller: s.controller.clone(),
-        shape_sensing: s.shape_sensing.clone(),
-    }
+        watchdog: Watchdog::default(),
+    });
+    r
+}
+
+/// The tables of a scenario the robot reads, in file order (the others are the twin's).
+const ROBOT_TABLES: &[&str] = &[
+    "name",
+    "seed",
+    "goal",
+    "safety",
+    "endoscope",
+    "wheels",
+    "camera",
+    "motors",
+    "controller",
+    "shape_sensing",
+    "depth",
+    "hardware",
+];
+
+/// `r` as robot.toml text: the tables the robot reads.
+pub fn robot_toml_text(r: &Scenario) -> Result<String> {
+    let mut table = toml::Table::try_from(r).context("writing robot.toml")?;
+    table.retain(|k, _| ROBOT_TABLES.contains(&k));
+    toml::to_string(&table).context("writing robot.toml")
 }
 
 /// Installs SIGINT and SIGTERM handlers that set the returned flag.
@@ -845,12 +856,11 @@ fn publish_addresses(
         time_scale: opts.time_scale,
         pid: std::process::id(),
     };
-    let rc = robot_config_for(s, &a);
-    let rc_text = toml::to_string(&rc).context("writing robot.toml")?;
+    let rc_text = robot_toml_text(&robot_config_for(s, &a))?;
     write_atomic(
         &robot_toml,
         &format!(
-            "# robot.toml for `endotwin emulate` of scenario `{}` (add a [goal] table).\n{rc_text}",
+            "# robot.toml for `endotwin emulate` of scenario `{}`: the scenario's tables the robot\n# reads, and the [hardware] of the emulated devices (set goal.insertion_m to end on an\n# insertion).\n{rc_text}",
             s.name
         ),
     )?;
@@ -869,20 +879,23 @@ fn publish_addresses(
         s.name, s.seed, opts.time_scale
     );
     println!(
-        "  [fbg]     command = \"{}\"  stream = \"{}\"  calibration = \"{}\"",
+        "  [hardware.fbg]     command = \"{}\"  stream = \"{}\"  calibration = \"{}\"",
         a.hyperion_command,
         a.hyperion_stream,
         cal_path.display()
     );
     println!(
-        "  [motors]  port = \"{}\"  ids = {:?}  zero_ticks = {:?}  wheel_radius_m = {}",
+        "  [hardware.motors]  port = \"{}\"  ids = {:?}  zero_ticks = {:?}  wheel_radius_m = {}",
         pty.display(),
         SERVO_IDS,
         ZERO_TICKS,
         a.wheel_radius_m
     );
-    println!("  [camera]  kind = \"mjpeg\"  url = \"{}\"", a.mjpeg_url);
-    println!("  [clock]   time_scale = {}", opts.time_scale);
+    println!(
+        "  [hardware.camera]  kind = \"mjpeg\"  url = \"{}\"",
+        a.mjpeg_url
+    );
+    println!("  [hardware.clock]   time_scale = {}", opts.time_scale);
     println!(
         "  complete robot configuration: {}  (addresses: {})",
         robot_toml.display(),

@@ -17,7 +17,8 @@ use std::collections::VecDeque;
 use std::ops::{Deref, DerefMut};
 
 use endotwin_hal::{
-    Camera, CameraFrame, DeviceError, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
+    Camera, CameraFrame, DeviceError, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors,
+    Stamp,
 };
 use endotwin_sim::rng::SimRng;
 use endotwin_sim::twin::Twin;
@@ -585,9 +586,8 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
                 self.inner.advance_to(Stamp::new(due, t.seq))?;
             }
             if let Some((_, cmd)) = self.queue.pop_front() {
-                Motors::command(&mut self.inner, &cmd).map_err(|e| {
-                    PlantError(format!("{}: delayed command: {e}", e.device()))
-                })?;
+                Motors::command(&mut self.inner, &cmd)
+                    .map_err(|e| PlantError(format!("{}: delayed command: {e}", e.device())))?;
             }
         }
         self.now_ns = t.t_ns;
@@ -790,12 +790,14 @@ mod tests {
     /// plant's time resolution), not until the next command.
     #[test]
     fn a_command_latency_takes_effect_at_its_due_time() {
-        let mut cfg = FaultsConfig::default();
-        cfg.command_latency = CommandLatency {
-            start_s: 0.0,
-            duration_s: 100.0,
-            rate_per_s: 0.0,
-            latency_s: 0.010,
+        let cfg = FaultsConfig {
+            command_latency: CommandLatency {
+                start_s: 0.0,
+                duration_s: 100.0,
+                rate_per_s: 0.0,
+                latency_s: 0.010,
+            },
+            ..Default::default()
         };
         let mut p = FaultyPlant::new(
             crate::runner::tests::MockPlant::at_rest(),

@@ -39,6 +39,7 @@ pub mod experiment;
 pub mod fault_table;
 pub mod faults;
 pub mod guard;
+pub mod hardware;
 pub mod loop_profile;
 pub mod metrics;
 pub mod phantom_check;

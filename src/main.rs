@@ -936,14 +936,14 @@ fn robot(args: RobotArgs) -> Result<ExitCode> {
             g.is_finite() && g > 0.0,
             "--insertion-goal must be positive, got {g}"
         );
-        cfg.goal.insertion_m = Some(g);
+        cfg.scenario.goal.insertion_m = Some(g);
     }
     if let Some(t) = time_limit {
         anyhow::ensure!(
             t.is_finite() && t > 0.0,
             "--time-limit must be positive, got {t}"
         );
-        cfg.goal.time_limit_s = t;
+        cfg.scenario.goal.time_limit_s = t;
     }
     let base = Scenario::base_dir(&config);
     let recorder = match &rrd {

@@ -43,9 +43,11 @@ use endotwin_hal::{
 };
 use serde::Serialize;
 
+use crate::hardware::{parse_http_url, CameraKind, FbgMode};
 use crate::metrics::{Stat, TelemetryStats};
-use crate::robot_config::{parse_http_url, CameraKind, FbgMode, RobotConfig, RobotDepthSource};
+use crate::robot_config::RobotConfig;
 use crate::runner::{run_loop_supervised, Flow, LoopConfig, Plant, PlantError, StepRecord};
+use crate::scenario::DepthSource;
 
 /// A device error of the robot plant: the driver's kind, device name and message.
 #[derive(Debug, thiserror::Error)]
@@ -241,7 +243,7 @@ impl MissedReads {
 }
 
 fn open_motors(cfg: &RobotConfig) -> Result<DynamixelMotors<FdTransport>> {
-    let m = &cfg.motors;
+    let m = &cfg.hardware.motors;
     let port = m.port.display().to_string();
     let open = || {
         FdTransport::open(&m.port, Some(m.baud))
@@ -250,7 +252,7 @@ fn open_motors(cfg: &RobotConfig) -> Result<DynamixelMotors<FdTransport>> {
     let dcfg = |zero: [i32; 3]| DynamixelConfig {
         ids: m.ids,
         units: Units {
-            wheel_radius_m: m.wheel_radius_m,
+            wheel_radius_m: cfg.scenario.twin.wheels.radius_m,
             zero_ticks: zero,
         },
         timeout: Duration::from_secs_f64(m.timeout_s),
@@ -281,11 +283,15 @@ fn open_motors(cfg: &RobotConfig) -> Result<DynamixelMotors<FdTransport>> {
 pub fn load_calibration(path: &Path, base: &Path) -> Result<FbgCalibration> {
     let p = base.join(path);
     let text = fs::read_to_string(&p)
-        .with_context(|| format!("fbg.calibration: cannot read {}", p.display()))?;
-    let cal: FbgCalibration = serde_json::from_str(&text)
-        .with_context(|| format!("fbg.calibration: {} is not an FbgCalibration", p.display()))?;
+        .with_context(|| format!("hardware.fbg.calibration: cannot read {}", p.display()))?;
+    let cal: FbgCalibration = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "hardware.fbg.calibration: {} is not an FbgCalibration",
+            p.display()
+        )
+    })?;
     cal.validate()
-        .map_err(|e| anyhow::anyhow!("fbg.calibration: {}: {e}", p.display()))?;
+        .map_err(|e| anyhow::anyhow!("hardware.fbg.calibration: {}: {e}", p.display()))?;
     Ok(cal)
 }
 
@@ -293,75 +299,83 @@ impl RobotPlant {
     /// Connects every device named in `cfg` (relative paths against `base`).
     pub fn connect(cfg: &RobotConfig, cal: &FbgCalibration) -> Result<Self> {
         let motors = open_motors(cfg)?;
-        let ft = Duration::from_secs_f64(cfg.fbg.timeout_s);
-        let fbg = match cfg.fbg.mode {
+        let ft = Duration::from_secs_f64(cfg.hardware.fbg.timeout_s);
+        let fbg = match cfg.hardware.fbg.mode {
             FbgMode::Stream => FbgDriver::Stream(
-                HyperionFbgStream::connect(cfg.fbg.stream.as_str(), cal.clone(), ft).with_context(
-                    || format!("fbg: connecting to the Hyperion stream {}", cfg.fbg.stream),
-                )?,
+                HyperionFbgStream::connect(cfg.hardware.fbg.stream.as_str(), cal.clone(), ft)
+                    .with_context(|| {
+                        format!(
+                            "fbg: connecting to the Hyperion stream {}",
+                            cfg.hardware.fbg.stream
+                        )
+                    })?,
             ),
             FbgMode::Poll => FbgDriver::Poll(
-                HyperionFbg::connect(cfg.fbg.command.as_str(), cal.clone(), ft).with_context(
-                    || format!("fbg: connecting to the Hyperion {}", cfg.fbg.command),
-                )?,
+                HyperionFbg::connect(cfg.hardware.fbg.command.as_str(), cal.clone(), ft)
+                    .with_context(|| {
+                        format!(
+                            "fbg: connecting to the Hyperion {}",
+                            cfg.hardware.fbg.command
+                        )
+                    })?,
             ),
         };
-        let ct = Duration::from_secs_f64(cfg.camera.timeout_s);
-        let camera = match cfg.camera.kind {
+        let ct = Duration::from_secs_f64(cfg.hardware.camera.timeout_s);
+        let camera = match cfg.hardware.camera.kind {
             CameraKind::Mjpeg => {
-                let url = cfg.camera.url.as_deref().unwrap_or_default();
-                let (host, path) = parse_http_url(url).map_err(|e| anyhow::anyhow!("camera.url: {e}"))?;
-                CameraDriver::Mjpeg(MjpegCamera::connect(host.as_str(), &path, cfg.camera.intrinsics.clone(), ct).with_context(|| format!("camera: connecting to {url}"))?)
+                let url = cfg.hardware.camera.url.as_deref().unwrap_or_default();
+                let (host, path) = parse_http_url(url).map_err(|e| anyhow::anyhow!("hardware.camera.url: {e}"))?;
+                CameraDriver::Mjpeg(MjpegCamera::connect(host.as_str(), &path, cfg.intrinsics.clone(), ct).with_context(|| format!("camera: connecting to {url}"))?)
             }
             #[cfg(feature = "v4l2")]
             CameraKind::V4l2 => {
-                let dev = cfg.camera.device.clone().unwrap_or_default();
+                let dev = cfg.hardware.camera.device.clone().unwrap_or_default();
                 let mut fourcc = [0u8; 4];
-                fourcc.copy_from_slice(&cfg.camera.fourcc.as_bytes()[..4]);
+                fourcc.copy_from_slice(&cfg.hardware.camera.fourcc.as_bytes()[..4]);
                 CameraDriver::V4l2(
-                    endotwin_hal::drivers::v4l2::V4l2Camera::open(&dev, fourcc, cfg.camera.intrinsics.clone(), 4)
+                    endotwin_hal::drivers::v4l2::V4l2Camera::open(&dev, fourcc, cfg.intrinsics.clone(), 4)
                         .with_context(|| format!("camera: opening {}", dev.display()))?,
                 )
             }
             #[cfg(not(feature = "v4l2"))]
-            CameraKind::V4l2 => anyhow::bail!("camera.kind = \"v4l2\": this build has no V4L2 support; rebuild with `--features v4l2`"),
+            CameraKind::V4l2 => anyhow::bail!("hardware.camera.kind = \"v4l2\": this build has no V4L2 support; rebuild with `--features v4l2`"),
         };
-        let period_s = cfg.period_ns() as f64 * 1e-9 / cfg.clock.time_scale;
+        let period_s = cfg.period_ns() as f64 * 1e-9 / cfg.hardware.clock.time_scale;
         Ok(Self {
             motors,
             fbg,
             camera,
             epoch: Instant::now(),
-            time_scale: cfg.clock.time_scale,
+            time_scale: cfg.hardware.clock.time_scale,
             period: Duration::from_secs_f64(period_s),
-            tolerance: Duration::from_secs_f64(cfg.clock.overrun_tolerance_s),
-            stop_insertion_after: cfg.clock.stop_insertion_after_overruns,
-            halt_after: cfg.clock.halt_after_overruns,
+            tolerance: Duration::from_secs_f64(cfg.hardware.clock.overrun_tolerance_s),
+            stop_insertion_after: cfg.hardware.clock.stop_insertion_after_overruns,
+            halt_after: cfg.hardware.clock.halt_after_overruns,
             consecutive: 0,
             clock: ClockStats::default(),
             late_ms: 0.0,
             inhibit: InsertionInhibit::default(),
-            max_insertion_speed: cfg.safety.max_insertion_speed_m_s,
+            max_insertion_speed: cfg.scenario.safety.max_insertion_speed_m_s,
             last_sent: [0.0; 3],
             safety_clamped: 0,
             camera_errors: 0,
             fbg_errors: 0,
             motor_retries: 0,
             last_error: None,
-            camera_sync: cfg.clock.camera_sync,
-            sync_margin: Duration::from_secs_f64(cfg.clock.camera_sync_margin_s),
+            camera_sync: cfg.hardware.clock.camera_sync,
+            sync_margin: Duration::from_secs_f64(cfg.hardware.clock.camera_sync_margin_s),
             pending_frame: None,
             units: Units {
-                wheel_radius_m: cfg.motors.wheel_radius_m,
+                wheel_radius_m: cfg.scenario.twin.wheels.radius_m,
                 zero_ticks: [0; 3],
             },
             residual_units: [0.0; 3],
-            interpolate: cfg.motors.interpolate_ticks,
+            interpolate: cfg.hardware.motors.interpolate_ticks,
             last_state: None,
             q_hat: None,
             t_now: Stamp::default(),
             t_state: None,
-            missed: MissedReads::new(cfg.safety.max_missed_motor_reads),
+            missed: MissedReads::new(cfg.hardware.watchdog.max_missed_motor_reads),
         })
     }
 
@@ -704,11 +718,15 @@ impl RrdSessionRecorder {
     /// placed at the fibre's base, which on the robot is the fibre's own frame).
     pub fn create(path: &Path, cfg: &RobotConfig) -> Result<Self> {
         let setup = crate::record::RecordingSetup {
-            name: format!("{} {} (robot)", cfg.name, cfg.controller.method.name()),
+            name: format!(
+                "{} {} (robot)",
+                cfg.scenario.name,
+                cfg.scenario.controller.method.name()
+            ),
             with_truth: false,
-            depth_source: format!("{:?}", cfg.depth.source).to_lowercase(),
-            intrinsics: cfg.camera.intrinsics.clone(),
-            centred_error: cfg.controller.insertion.centred_error,
+            depth_source: format!("{:?}", cfg.scenario.depth.source).to_lowercase(),
+            intrinsics: cfg.intrinsics.clone(),
+            centred_error: cfg.scenario.controller.insertion.centred_error,
             fibre_base: nalgebra::Isometry3::identity(),
             jpeg_quality: 85,
             depth_every: crate::record::DEPTH_EVERY,
@@ -844,15 +862,18 @@ fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
 
 /// The depth estimator named by the configuration (never an oracle).
 pub fn depth_estimator(cfg: &RobotConfig, base_dir: &Path) -> Result<Box<dyn DepthEstimator>> {
-    match cfg.depth.source {
-        RobotDepthSource::Shading => Ok(Box::new(
-            ShadingDepth::new(cfg.depth.shading.clone()).context("depth.shading")?,
+    match cfg.scenario.depth.source {
+        DepthSource::Shading => Ok(Box::new(
+            ShadingDepth::new(cfg.scenario.depth.shading.clone()).context("depth.shading")?,
         )),
-        RobotDepthSource::Vden => {
+        DepthSource::Oracle => anyhow::bail!(
+            "depth.source = \"oracle\": the renderer's truth does not exist on a robot"
+        ),
+        DepthSource::Vden => {
             let vcfg = endotwin_controller::vden::VdenConfig {
-                intra_threads: cfg.depth.threads.max(1) as usize,
+                intra_threads: cfg.scenario.depth.threads.max(1) as usize,
                 ..endotwin_controller::vden::VdenConfig::new(crate::depth_eval::resolve(
-                    &cfg.depth.model,
+                    &cfg.scenario.depth.model,
                     base_dir,
                 ))
             };
@@ -880,39 +901,45 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         Some(s) => s,
         None => crate::emulate::stop_flag()?,
     };
-    let cal = load_calibration(&cfg.fbg.calibration, base_dir)?;
+    let cal = load_calibration(&cfg.hardware.fbg.calibration, base_dir)?;
     let depth = depth_estimator(cfg, base_dir)?;
     let depth_name = depth.name().to_string();
     let sensor = FbgShapeSensor::new(
         cal.clone(),
         cfg.endoscope.clone(),
-        cfg.shape_sensing.clone(),
+        cfg.scenario.shape_sensing.clone(),
     )
-    .context("building the FBG shape sensor from fbg.calibration")?;
-    let mut nav = Navigator::new(cfg.controller.clone(), cfg.motors.limits.clone(), depth)
-        .context("building the navigator")?
-        .with_shape_sensor(Box::new(sensor), cfg.endoscope.clone())
-        .with_stopwatch(crate::runner::wall_stopwatch());
+    .context("building the FBG shape sensor from hardware.fbg.calibration")?;
+    let mut nav = Navigator::new(
+        cfg.scenario.controller.clone(),
+        cfg.scenario.twin.motors.clone(),
+        depth,
+    )
+    .context("building the navigator")?
+    .with_shape_sensor(Box::new(sensor), cfg.endoscope.clone())
+    .with_stopwatch(crate::runner::wall_stopwatch());
     let mut plant = RobotPlant::connect(cfg, &cal)?;
     let period_ns = cfg.period_ns();
     let dt_s = period_ns as f64 * 1e-9;
     let lc = LoopConfig {
         period_ns,
-        time_limit_ns: Stamp::ns_from_seconds(cfg.goal.time_limit_s),
-        limits: cfg.motors.limits.clone(),
+        time_limit_ns: Stamp::ns_from_seconds(cfg.scenario.goal.time_limit_s),
+        limits: cfg.scenario.twin.motors.clone(),
     };
     let mut m = RobotMetrics {
-        name: cfg.name.clone(),
-        method: cfg.controller.method.name().to_string(),
+        name: cfg.scenario.name.clone(),
+        method: cfg.scenario.controller.method.name().to_string(),
         depth_source: depth_name,
-        time_scale: cfg.clock.time_scale,
+        time_scale: cfg.hardware.clock.time_scale,
         ..Default::default()
     };
     let mut trace = String::from(ROBOT_TRACE_HEADER);
     trace.push('\n');
-    let safety = cfg.safety.clone();
-    let limits = cfg.motors.limits.clone();
-    let goal = cfg.goal.insertion_m;
+    let safety = cfg.scenario.safety.clone();
+    let watchdog = cfg.hardware.watchdog.clone();
+    let stop_insertion_energy_j = cfg.stop_insertion_energy_j();
+    let limits = cfg.scenario.twin.motors.clone();
+    let goal = cfg.scenario.goal.insertion_m;
     let mut lost_s = 0.0;
     let mut since_fbg_s = 0.0;
     let mut since_frame_s = 0.0;
@@ -923,8 +950,8 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     let wall = Instant::now();
     plant.start_clock();
     let mut supervisor = endotwin_controller::supervisor::Supervisor::new(
-        cfg.safety.supervisor.clone(),
-        cfg.safety.supervisor_limits(&cfg.motors.limits),
+        cfg.scenario.safety.supervisor.clone(),
+        cfg.scenario.safety_limits(),
     );
     let result = run_loop_supervised(&mut plant, &mut nav, &lc, &mut supervisor, |p, r| {
         trace.push_str(&trace_row(r, p));
@@ -995,12 +1022,12 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         if p.missed.exceeded() {
             return Flow::Stop {
                 success: false,
-                reason: format!("safety: a servo did not answer in {} consecutive steps (safety.max_missed_motor_reads = {})", p.missed.streak(), p.missed.max()),
+                reason: format!("safety: a servo did not answer in {} consecutive steps (hardware.watchdog.max_missed_motor_reads = {})", p.missed.streak(), p.missed.max()),
             };
         }
         for k in 0..3 {
-            if st.position[k] < limits.position_min[k] - safety.position_margin
-                || st.position[k] > limits.position_max[k] + safety.position_margin
+            if st.position[k] < limits.position_min[k] - watchdog.position_margin
+                || st.position[k] > limits.position_max[k] + watchdog.position_margin
             {
                 return Flow::Stop {
                     success: false,
@@ -1024,9 +1051,9 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
             };
         }
         // Hysteresis: insertion resumes below 90 % of the stop-insertion energy.
-        if energy > safety.stop_insertion_energy_j {
+        if energy > stop_insertion_energy_j {
             p.inhibit.energy = true;
-        } else if energy.partial_cmp(&(0.9 * safety.stop_insertion_energy_j))
+        } else if energy.partial_cmp(&(0.9 * stop_insertion_energy_j))
             != Some(std::cmp::Ordering::Greater)
         {
             p.inhibit.energy = false;
@@ -1038,7 +1065,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
             };
         }
         p.inhibit.lumen = lost_s > safety.lost_lumen_stop_insertion_s;
-        if since_fbg_s > safety.fbg_timeout_s {
+        if since_fbg_s > watchdog.fbg_timeout_s {
             return Flow::Stop {
                 success: false,
                 reason: format!(

@@ -24,6 +24,8 @@ pub struct SafetyConfig {
     pub max_elastic_energy_j: f64,
     #[doc = doc_of!("safety.lost_lumen_timeout_s")]
     pub lost_lumen_timeout_s: f64,
+    #[doc = doc_of!("safety.lost_lumen_stop_insertion_s")]
+    pub lost_lumen_stop_insertion_s: f64,
     #[doc = doc_of!("safety.max_insertion_speed_m_s")]
     pub max_insertion_speed_m_s: f64,
     #[doc = doc_of!("safety.max_deflection_rad")]
@@ -40,6 +42,7 @@ impl Default for SafetyConfig {
             max_penetration_m: 0.002,
             max_elastic_energy_j: 0.5,
             lost_lumen_timeout_s: 10.0,
+            lost_lumen_stop_insertion_s: 2.0,
             max_insertion_speed_m_s: 0.01,
             max_deflection_rad: 2.0,
             supervisor: endotwin_controller::SupervisorParams::default(),

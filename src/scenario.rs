@@ -45,6 +45,8 @@ pub struct DepthConfig {
     pub model: PathBuf,
     #[doc = doc_of!("depth.threads")]
     pub threads: u32,
+    #[doc = doc_of!("depth.shading")]
+    pub shading: endotwin_controller::shading_depth::ShadingParams,
 }
 
 impl Default for DepthConfig {
@@ -53,6 +55,7 @@ impl Default for DepthConfig {
             source: DepthSource::Oracle,
             model: PathBuf::from("assets/vden-small-int8.onnx"),
             threads: 1,
+            shading: Default::default(),
         }
     }
 }
@@ -66,6 +69,8 @@ pub struct GoalConfig {
     pub progress_m: Option<f64>,
     #[doc = doc_of!("goal.time_limit_s")]
     pub time_limit_s: f64,
+    #[doc = doc_of!("goal.insertion_m")]
+    pub insertion_m: Option<f64>,
 }
 
 impl Default for GoalConfig {
@@ -73,6 +78,7 @@ impl Default for GoalConfig {
         Self {
             progress_m: None,
             time_limit_s: 600.0,
+            insertion_m: None,
         }
     }
 }
@@ -138,6 +144,9 @@ pub struct Scenario {
     pub depth: DepthConfig,
     #[doc = doc_of!("faults")]
     pub faults: crate::faults::FaultsConfig,
+    /// The physical robot's devices (`[hardware]`, see [`crate::hardware`]): present in a
+    /// robot configuration, ignored by the twin.
+    pub hardware: Option<crate::hardware::HardwareConfig>,
 }
 
 /// The default twin of a scenario (Task 1's builtin phantom, the default scope and sensors).
@@ -168,6 +177,7 @@ impl Default for Scenario {
             shape_sensing: FbgFilterParams::default(),
             depth: DepthConfig::default(),
             faults: crate::faults::FaultsConfig::default(),
+            hardware: None,
         }
     }
 }
@@ -192,6 +202,7 @@ const SCENARIO_FIELDS: &[&str] = &[
     "shape_sensing",
     "depth",
     "faults",
+    "hardware",
 ];
 
 /// A top-level key of a scenario file. Deserialised as a field identifier, so an unknown key
@@ -218,6 +229,7 @@ enum ScenarioField {
     ShapeSensing,
     Depth,
     Faults,
+    Hardware,
 }
 
 impl Serialize for Scenario {
@@ -243,6 +255,11 @@ impl Serialize for Scenario {
         st.serialize_field("shape_sensing", &self.shape_sensing)?;
         st.serialize_field("depth", &self.depth)?;
         st.serialize_field("faults", &self.faults)?;
+        if let Some(h) = &self.hardware {
+            st.serialize_field("hardware", h)?;
+        } else {
+            st.skip_field("hardware")?;
+        }
         st.end()
     }
 }
@@ -288,6 +305,7 @@ impl<'de> Deserialize<'de> for Scenario {
                         F::ShapeSensing => s.shape_sensing = map.next_value()?,
                         F::Depth => s.depth = map.next_value()?,
                         F::Faults => s.faults = map.next_value()?,
+                        F::Hardware => s.hardware = Some(map.next_value()?),
                     }
                 }
                 Ok(s)
@@ -568,10 +586,26 @@ impl Scenario {
                 self.safety.max_insertion_speed_m_s,
             ),
             ("safety.max_deflection_rad", self.safety.max_deflection_rad),
+            (
+                "safety.lost_lumen_stop_insertion_s",
+                self.safety.lost_lumen_stop_insertion_s,
+            ),
         ] {
             if !positive(v) {
                 return f(name, format!("must be positive, got {v}"));
             }
+        }
+        if let Some(g) = self.goal.insertion_m {
+            if !positive(g) {
+                return f("goal.insertion_m", format!("must be positive, got {g}"));
+            }
+        }
+        self.depth
+            .shading
+            .validate()
+            .map_err(|m| ("depth.shading".to_string(), m))?;
+        if let Some(h) = &self.hardware {
+            h.check()?;
         }
         if !(self.safety.contact_force_window_s.is_finite()
             && self.safety.contact_force_window_s >= 0.0)
@@ -603,6 +637,19 @@ impl Scenario {
                 .to_string();
             (field, m)
         })
+    }
+
+    /// The endoscope's elastic model as the controller knows it (from `[endoscope]`: on the
+    /// robot this is the scope's datasheet).
+    pub fn elastic_model(&self) -> endotwin_controller::shape::ElasticModel {
+        let e = &self.twin.endoscope;
+        endotwin_controller::shape::ElasticModel {
+            active_bending_stiffness_nm2: e.active_bending_stiffness_nm2,
+            shaft_bending_stiffness_nm2: e.shaft_bending_stiffness_nm2,
+            torsional_stiffness_nm2: e.torsional_stiffness_nm2,
+            active_length_m: e.active_length_m,
+            sensed_length_m: e.active_length_m + e.passive_length_m,
+        }
     }
 
     /// The control period in integer nanoseconds (1 / camera.fps).

@@ -112,16 +112,9 @@ pub fn apply_overrides(s: &mut Scenario, o: &RunOptions) {
     }
 }
 
-/// The endoscope's elastic model as the controller knows it (from the scenario: on the robot
-/// this is the scope's datasheet).
+/// The endoscope's elastic model as the controller knows it ([`Scenario::elastic_model`]).
 pub fn elastic_model(s: &Scenario) -> ElasticModel {
-    ElasticModel {
-        active_bending_stiffness_nm2: s.twin.endoscope.active_bending_stiffness_nm2,
-        shaft_bending_stiffness_nm2: s.twin.endoscope.shaft_bending_stiffness_nm2,
-        torsional_stiffness_nm2: s.twin.endoscope.torsional_stiffness_nm2,
-        active_length_m: s.twin.endoscope.active_length_m,
-        sensed_length_m: s.twin.endoscope.active_length_m + s.twin.endoscope.passive_length_m,
-    }
+    s.elastic_model()
 }
 
 /// Builds the twin and a navigator bound to it (depth source, FBG shape sensor).
@@ -139,7 +132,7 @@ pub fn build_with(
     let depth: Box<dyn DepthEstimator> = match s.depth.source {
         DepthSource::Oracle => Box::new(OracleDepth),
         DepthSource::Shading => Box::new(
-            endotwin_controller::shading_depth::ShadingDepth::new(Default::default())
+            endotwin_controller::shading_depth::ShadingDepth::new(s.depth.shading.clone())
                 .context("building the shading depth estimator")?,
         ),
         DepthSource::Vden => {

@@ -546,17 +546,15 @@ fn steps_with_dropped_replies(lost: u32) -> Vec<(u32, bool, bool, bool)> {
         device: "dynamixel lossy-bus".into(),
     };
     let mut motors = DynamixelMotors::connect(host, cfg).expect("connect to the emulated servos");
-    let safety = endotwin::robot_config::RobotSafety::default();
+    let safety = endotwin::scenario::SafetyConfig::default();
     let limits = endotwin_hal::MotorLimits {
         position_min: [-2.5, -2.5, 0.0],
         position_max: [2.5, 2.5, 1.5],
         velocity_max: [1.5, 1.5, 0.03],
     };
-    let mut sup = endotwin_controller::supervisor::Supervisor::new(
-        safety.supervisor.clone(),
-        safety.supervisor_limits(&limits),
-    );
-    let mut missed = MissedReads::new(safety.max_missed_motor_reads);
+    let mut sup = safety.supervisor(&limits);
+    let mut missed =
+        MissedReads::new(endotwin::hardware::Watchdog::default().max_missed_motor_reads);
     assert_eq!(
         missed.max(),
         3,
