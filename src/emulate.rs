@@ -427,64 +427,17 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         s.seed = seed;
     }
     let stop = stop_flag()?;
-    let mut twin = Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
+    let twin = Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
     let twin_cal = twin.fbg_calibration().clone();
     let wdm = wdm_calibration(&twin_cal, opts.grating_window_nm);
-    let units = Units {
-        wheel_radius_m: s.twin.wheels.radius_m,
-        zero_ticks: ZERO_TICKS,
-    };
     fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let out = absolute(&opts.out);
-
-    // The devices.
     let devices = Devices::start(&s, opts, &wdm)?;
-
-    // The state at t = 0, published before the addresses so that a client finds data at once.
-    let first_frame =
-        Camera::grab(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut initial_fbg = 0;
-    let mut acq_serial = 0u64;
-    // The instrument's clock (ns since the Unix epoch): launch time plus world time, with the
-    // hold before the first motion command on it too, so it never runs backwards.
-    let clock_base_ns = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0);
-    let acq_period_ns = (1e9 / s.twin.fbg.rate_hz.max(1e-3)).round().max(1.0) as u64;
-    let first_sample =
-        FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if let Some(sample) = &first_sample {
-        initial_fbg += 1;
-        if let Ok(mut g) = devices.peaks.lock() {
-            g.push(peak_frame(
-                sample,
-                &twin_cal,
-                &wdm,
-                acq_serial,
-                clock_base_ns,
-            ));
-        }
-    }
-    // Instrument time of the hold's acquisitions (world-time ns from launch); the world's own
-    // acquisitions follow it.
-    let mut hold_acq_ns = acq_period_ns;
-    let st0 = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if let Ok(mut g) = devices.motors.lock() {
-        for k in 0..3 {
-            g.ticks[k] = units.position_ticks(k, st0.position[k]).round() as i32;
-        }
-    }
-    if let (Some(f), Ok(mut g)) = (&first_frame, devices.frames.lock()) {
-        *g = Some(f.clone());
-    }
-
-    // The addresses, the calibration sheet and a robot.toml.
-    publish_addresses(&s, opts, &out, &wdm, &devices, &twin)?;
+    let mut world = World::new(&s, opts, twin, twin_cal, wdm, &devices)?;
+    // The state at t = 0 is on the devices before the addresses go out, so that a client
+    // finds data at once.
+    publish_addresses(&s, opts, &out, &world.wdm, &devices, &world.twin)?;
     let Devices {
-        motors,
-        peaks,
-        frames,
         hyperion,
         mjpeg,
         bus_stop,
@@ -492,218 +445,345 @@ pub fn run(scenario: &Scenario, base_dir: &Path, opts: &EmulateOptions) -> Resul
         ..
     } = devices;
 
-    // The world loop.
-    let dt_ns = Stamp::ns_from_seconds(s.twin.physics.dt_s).max(1);
-    let chunk_ns = dt_ns;
-    let frame_period_ns = s.control_period_ns();
-    let mut next_frame_ns = if first_frame.is_some() {
-        frame_period_ns
-    } else {
-        0
-    };
     let launch = Instant::now();
     let mut t0 = Instant::now();
     // Hold at t = 0 (re-publishing the first frame and FBG sample so that drivers can
     // connect) until the first motion command, unless --free-run.
     let mut held = !opts.free_run;
     let mut last_hold_publish = Instant::now() - Duration::from_secs(1);
-    let mut rows: Vec<TruthRow> = Vec::new();
-    let mut m = TruthMetrics {
-        scenario: s.name.clone(),
-        seed: s.seed,
-        time_scale: opts.time_scale,
-        frames: first_frame.is_some() as u64,
-        fbg_samples: initial_fbg,
-        ..Default::default()
-    };
-    let start_truth = twin.truth();
-    m.start_progress_m = start_truth.progress_m;
-    let mut active_since_frame = false;
-    let mut last_command = [0.0; 3];
     let stop_reason = loop {
-        if stop.load(Ordering::SeqCst) {
-            break "signal".to_string();
-        }
-        if let Some(f) = &opts.stop_file {
-            if f.exists() {
-                break format!("stop file {}", f.display());
-            }
-        }
-        if opts
-            .duration_s
-            .is_some_and(|d| launch.elapsed().as_secs_f64() >= d)
-        {
-            break "duration".to_string();
+        if let Some(why) = stop_requested(&stop, opts, launch) {
+            break why;
         }
         if held {
-            let moving = motors
-                .lock()
-                .map(|g| (0..3).any(|k| g.torque[k] && g.goal_units[k] != 0))
-                .unwrap_or(true);
-            if moving {
+            if world.motion_commanded() {
                 held = false;
-                m.held_s = launch.elapsed().as_secs_f64();
+                world.m.held_s = launch.elapsed().as_secs_f64();
                 t0 = Instant::now();
             } else {
-                if last_hold_publish.elapsed()
-                    >= Duration::from_secs_f64(frame_period_ns as f64 * 1e-9 / opts.time_scale)
-                {
-                    last_hold_publish = Instant::now();
-                    if let (Some(f), Ok(mut g)) = (&first_frame, frames.lock()) {
-                        *g = Some(f.clone());
-                    }
-                }
-                // The interrogator keeps acquiring the held fibre at its scan rate (every
-                // acquisition, consecutive serial numbers, its own clock).
-                let due_ns = (launch.elapsed().as_nanos() as f64 * opts.time_scale) as u64;
-                if let (Some(sample), Ok(mut g)) = (&first_sample, peaks.lock()) {
-                    while hold_acq_ns <= due_ns {
-                        acq_serial += 1;
-                        g.push(peak_frame(
-                            sample,
-                            &twin_cal,
-                            &wdm,
-                            acq_serial,
-                            clock_base_ns + hold_acq_ns as u128,
-                        ));
-                        hold_acq_ns += acq_period_ns;
-                    }
-                }
+                world.hold(launch, &mut last_hold_publish);
                 std::thread::sleep(Duration::from_millis(1));
                 continue;
             }
         }
-        let wall = t0.elapsed();
-        let target_ns = (wall.as_nanos() as f64 * opts.time_scale) as u64;
-        let now_ns = twin.time_ns();
-        if target_ns < now_ns + dt_ns {
-            let ahead = (now_ns + dt_ns - target_ns) as f64 / opts.time_scale;
+        let target_ns = (t0.elapsed().as_nanos() as f64 * opts.time_scale) as u64;
+        let now_ns = world.twin.time_ns();
+        if target_ns < now_ns + world.dt_ns {
+            let ahead = (now_ns + world.dt_ns - target_ns) as f64 / opts.time_scale;
             std::thread::sleep(Duration::from_nanos(
                 (ahead as u64).clamp(100_000, 2_000_000),
             ));
             continue;
         }
-        // Commands from the bus (velocity mode; torque off = no drive).
-        let (goal, torque) = match motors.lock() {
-            Ok(g) => (g.goal_units, g.torque),
-            Err(_) => anyhow::bail!("the Dynamixel bus thread panicked"),
-        };
-        let mut v = [0.0; 3];
-        for k in 0..3 {
-            v[k] = if torque[k] {
-                units.velocity(k, goal[k])
-            } else {
-                0.0
-            };
-        }
-        if v != last_command {
-            last_command = v;
-        }
-        if v.iter().any(|x| *x != 0.0) {
-            active_since_frame = true;
-        }
-        Motors::command(
-            &mut twin,
-            &MotorCommand {
-                stamp: Stamp::new(now_ns, 0),
-                velocity: v,
-            },
-        )
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-        // Stop exactly at the next exposure, as `endotwin run` renders at k x period.
-        twin.advance_to(
-            target_ns
-                .min(now_ns + chunk_ns)
-                .min(next_frame_ns.max(now_ns + dt_ns)),
-        );
-        let t_ns = twin.time_ns();
-        // FBG: every acquisition goes into the instrument's buffer, in order.
-        while let Some(sample) = FbgInterrogator::read(&mut twin, Stamp::new(t_ns, 0))
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-        {
-            m.fbg_samples += 1;
-            acq_serial += 1;
-            let at = clock_base_ns + (hold_acq_ns + sample.stamp.t_ns) as u128;
-            if let Ok(mut g) = peaks.lock() {
-                g.push(peak_frame(&sample, &twin_cal, &wdm, acq_serial, at));
-            }
-        }
-        // Motors: present position and velocity.
-        let st = Motors::state(&mut twin).map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Ok(mut g) = motors.lock() {
-            for k in 0..3 {
-                g.ticks[k] = units
-                    .position_ticks(k, st.position[k])
-                    .round()
-                    .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
-                g.vel_units[k] = units
-                    .velocity_units(k, st.velocity[k])
-                    .round()
-                    .clamp(-1e9, 1e9) as i32;
-            }
-            m.motor_commands = g.commands;
-        }
-        // Camera: one exposure per period.
-        if t_ns + dt_ns > next_frame_ns {
-            let stamp = Stamp::new(t_ns, m.frames);
-            next_frame_ns +=
-                frame_period_ns * (t_ns.saturating_sub(next_frame_ns) / frame_period_ns + 1);
-            if let Some(f) = Camera::grab(&mut twin, stamp).map_err(|e| anyhow::anyhow!("{e}"))? {
-                m.frames += 1;
-                if let Ok(mut g) = frames.lock() {
-                    *g = Some(f);
-                }
-            }
-            let tr = twin.truth();
-            let tip = tr.camera.translation.vector;
-            rows.push(TruthRow {
-                t_ns,
-                active: std::mem::take(&mut active_since_frame),
-                q: st.position,
-                tip: [tip[0], tip[1], tip[2]],
-                progress_m: tr.progress_m,
-                insertion_m: tr.insertion_m,
-                fmax: tr
-                    .contacts
-                    .iter()
-                    .map(|c| c.normal_force_n)
-                    .fold(0.0, f64::max),
-                pen_m: tr.max_penetration_m,
-                bending_j: tr.bending_energy_j,
-                torsion_j: tr.torsion_energy_j,
-            });
-        }
-        let lag_ns = (t0.elapsed().as_nanos() as f64 * opts.time_scale) as u64;
-        let lag = lag_ns.saturating_sub(twin.time_ns());
-        m.max_lag_ms = m.max_lag_ms.max(lag as f64 * 1e-6);
-        if lag > 2 * frame_period_ns {
-            m.behind_s += (twin.time_ns() - now_ns) as f64 * 1e-9;
-        }
+        world.step(target_ns)?;
+        world.note_lag(t0, now_ns);
     };
     bus_stop.store(true, Ordering::SeqCst);
     let _ = bus_thread.join();
     drop(hyperion);
     drop(mjpeg);
+    world.finish(stop_reason, launch, &out)
+}
 
-    // Ground truth over the session: from the first to the last frame with motion commanded.
-    m.stop_reason = stop_reason;
-    m.wall_time_s = launch.elapsed().as_secs_f64();
-    m.world_time_s = twin.time_ns() as f64 * 1e-9;
-    let end = twin.truth();
-    m.progress_m = end.progress_m;
-    m.insertion_m = end.insertion_m;
-    m.q3_m = end.q[2];
-    session_truth(&mut m, &rows, frame_period_ns);
-    let csv = truth_csv(&rows);
-    write_atomic(&out.join("truth.csv"), &csv)?;
-    write_atomic(&out.join("truth.json"), &serde_json::to_string_pretty(&m)?)?;
-    if m.max_lag_ms > 2.0 * frame_period_ns as f64 * 1e-6 {
-        eprintln!(
-            "warning: the emulated world fell behind the wall clock by up to {:.0} ms ({:.1} s of world time more than two frames behind): this machine cannot simulate at --time-scale {}; lower it (and the robot's clock.time_scale)",
-            m.max_lag_ms, m.behind_s, opts.time_scale
-        );
+/// Why the emulator should stop now, if it should: a signal, the stop file, `--duration`.
+fn stop_requested(stop: &AtomicBool, opts: &EmulateOptions, launch: Instant) -> Option<String> {
+    if stop.load(Ordering::SeqCst) {
+        return Some("signal".into());
     }
-    Ok(m)
+    if let Some(f) = opts.stop_file.as_ref().filter(|f| f.exists()) {
+        return Some(format!("stop file {}", f.display()));
+    }
+    opts.duration_s
+        .is_some_and(|d| launch.elapsed().as_secs_f64() >= d)
+        .then(|| "duration".into())
+}
+
+/// The emulated world: the twin behind the devices' shared state (the bus's registers, the
+/// interrogator's buffer, the camera's latest frame), and the session's ground truth.
+struct World {
+    twin: Twin,
+    twin_cal: FbgCalibration,
+    wdm: FbgCalibration,
+    units: Units,
+    time_scale: f64,
+    motors: Arc<Mutex<MotorShared>>,
+    peaks: Arc<Mutex<PeakBuffer>>,
+    frames: Arc<Mutex<Option<CameraFrame>>>,
+    /// The instrument's clock at launch (ns since the Unix epoch): launch time plus world
+    /// time, with the hold before the first motion command on it too, so it never runs
+    /// backwards.
+    clock_base_ns: u128,
+    acq_period_ns: u64,
+    acq_serial: u64,
+    /// Instrument time of the hold's acquisitions (world-time ns from launch); the world's
+    /// own acquisitions follow it.
+    hold_acq_ns: u64,
+    first_frame: Option<CameraFrame>,
+    first_sample: Option<endotwin_hal::FbgSample>,
+    dt_ns: u64,
+    frame_period_ns: u64,
+    next_frame_ns: u64,
+    rows: Vec<TruthRow>,
+    m: TruthMetrics,
+    active_since_frame: bool,
+}
+
+impl World {
+    /// The world at t = 0, its first frame, FBG acquisition and motor positions published.
+    fn new(
+        s: &Scenario,
+        opts: &EmulateOptions,
+        mut twin: Twin,
+        twin_cal: FbgCalibration,
+        wdm: FbgCalibration,
+        devices: &Devices,
+    ) -> Result<Self> {
+        let err = |e: endotwin_sim::twin::TwinError| anyhow::anyhow!("{e}");
+        let units = Units {
+            wheel_radius_m: s.twin.wheels.radius_m,
+            zero_ticks: ZERO_TICKS,
+        };
+        let first_frame = Camera::grab(&mut twin, Stamp::new(0, 0)).map_err(err)?;
+        let first_sample = FbgInterrogator::read(&mut twin, Stamp::new(0, 0)).map_err(err)?;
+        let clock_base_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let acq_period_ns = (1e9 / s.twin.fbg.rate_hz.max(1e-3)).round().max(1.0) as u64;
+        if let (Some(sample), Ok(mut g)) = (&first_sample, devices.peaks.lock()) {
+            g.push(peak_frame(sample, &twin_cal, &wdm, 0, clock_base_ns));
+        }
+        let st0 = Motors::state(&mut twin).map_err(err)?;
+        if let Ok(mut g) = devices.motors.lock() {
+            for k in 0..3 {
+                g.ticks[k] = units.position_ticks(k, st0.position[k]).round() as i32;
+            }
+        }
+        if let (Some(f), Ok(mut g)) = (&first_frame, devices.frames.lock()) {
+            *g = Some(f.clone());
+        }
+        let frame_period_ns = s.control_period_ns();
+        let m = TruthMetrics {
+            scenario: s.name.clone(),
+            seed: s.seed,
+            time_scale: opts.time_scale,
+            frames: first_frame.is_some() as u64,
+            fbg_samples: first_sample.is_some() as u64,
+            start_progress_m: twin.truth().progress_m,
+            ..Default::default()
+        };
+        Ok(Self {
+            units,
+            time_scale: opts.time_scale,
+            motors: devices.motors.clone(),
+            peaks: devices.peaks.clone(),
+            frames: devices.frames.clone(),
+            clock_base_ns,
+            acq_period_ns,
+            acq_serial: 0,
+            hold_acq_ns: acq_period_ns,
+            next_frame_ns: if first_frame.is_some() {
+                frame_period_ns
+            } else {
+                0
+            },
+            first_frame,
+            first_sample,
+            dt_ns: Stamp::ns_from_seconds(s.twin.physics.dt_s).max(1),
+            frame_period_ns,
+            rows: Vec::new(),
+            m,
+            active_since_frame: false,
+            twin,
+            twin_cal,
+            wdm,
+        })
+    }
+
+    /// Whether the bus has a servo with torque on and a non-zero goal velocity.
+    fn motion_commanded(&self) -> bool {
+        self.motors
+            .lock()
+            .map(|g| (0..3).any(|k| g.torque[k] && g.goal_units[k] != 0))
+            .unwrap_or(true)
+    }
+
+    /// While held at t = 0: the first frame re-published once a period, and the held fibre
+    /// acquired at the interrogator's scan rate (every acquisition, consecutive serial
+    /// numbers, its own clock).
+    fn hold(&mut self, launch: Instant, last_publish: &mut Instant) {
+        let period = Duration::from_secs_f64(self.frame_period_ns as f64 * 1e-9 / self.time_scale);
+        if last_publish.elapsed() >= period {
+            *last_publish = Instant::now();
+            if let (Some(f), Ok(mut g)) = (&self.first_frame, self.frames.lock()) {
+                *g = Some(f.clone());
+            }
+        }
+        let due_ns = (launch.elapsed().as_nanos() as f64 * self.time_scale) as u64;
+        if let (Some(sample), Ok(mut g)) = (&self.first_sample, self.peaks.lock()) {
+            while self.hold_acq_ns <= due_ns {
+                self.acq_serial += 1;
+                g.push(peak_frame(
+                    sample,
+                    &self.twin_cal,
+                    &self.wdm,
+                    self.acq_serial,
+                    self.clock_base_ns + self.hold_acq_ns as u128,
+                ));
+                self.hold_acq_ns += self.acq_period_ns;
+            }
+        }
+    }
+
+    /// One step of the world toward `target_ns`: the bus's goal velocities drive the twin for
+    /// at most one physics step (stopping exactly at the next exposure, as `endotwin run`
+    /// renders at k x period), then the FBG acquisitions, the motor registers and, at an
+    /// exposure, the camera frame and a row of ground truth are published.
+    fn step(&mut self, target_ns: u64) -> Result<()> {
+        let err = |e: endotwin_sim::twin::TwinError| anyhow::anyhow!("{e}");
+        let now_ns = self.twin.time_ns();
+        let v = self.bus_command()?;
+        if v.iter().any(|x| *x != 0.0) {
+            self.active_since_frame = true;
+        }
+        Motors::command(
+            &mut self.twin,
+            &MotorCommand {
+                stamp: Stamp::new(now_ns, 0),
+                velocity: v,
+            },
+        )
+        .map_err(err)?;
+        self.twin.advance_to(
+            target_ns
+                .min(now_ns + self.dt_ns)
+                .min(self.next_frame_ns.max(now_ns + self.dt_ns)),
+        );
+        let t_ns = self.twin.time_ns();
+        while let Some(sample) =
+            FbgInterrogator::read(&mut self.twin, Stamp::new(t_ns, 0)).map_err(err)?
+        {
+            self.m.fbg_samples += 1;
+            self.acq_serial += 1;
+            let at = self.clock_base_ns + (self.hold_acq_ns + sample.stamp.t_ns) as u128;
+            if let Ok(mut g) = self.peaks.lock() {
+                g.push(peak_frame(
+                    &sample,
+                    &self.twin_cal,
+                    &self.wdm,
+                    self.acq_serial,
+                    at,
+                ));
+            }
+        }
+        let st = Motors::state(&mut self.twin).map_err(err)?;
+        self.publish_motor_state(&st);
+        if t_ns + self.dt_ns > self.next_frame_ns {
+            self.expose(t_ns, st.position)?;
+        }
+        Ok(())
+    }
+
+    /// The velocities the bus asks for (velocity mode; torque off = no drive).
+    fn bus_command(&self) -> Result<[f64; 3]> {
+        let (goal, torque) = match self.motors.lock() {
+            Ok(g) => (g.goal_units, g.torque),
+            Err(_) => anyhow::bail!("the Dynamixel bus thread panicked"),
+        };
+        Ok(std::array::from_fn(|k| {
+            if torque[k] {
+                self.units.velocity(k, goal[k])
+            } else {
+                0.0
+            }
+        }))
+    }
+
+    /// Present position and velocity into the servos' registers.
+    fn publish_motor_state(&mut self, st: &endotwin_hal::MotorState) {
+        if let Ok(mut g) = self.motors.lock() {
+            for k in 0..3 {
+                g.ticks[k] = self
+                    .units
+                    .position_ticks(k, st.position[k])
+                    .round()
+                    .clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+                g.vel_units[k] = self
+                    .units
+                    .velocity_units(k, st.velocity[k])
+                    .round()
+                    .clamp(-1e9, 1e9) as i32;
+            }
+            self.m.motor_commands = g.commands;
+        }
+    }
+
+    /// One camera exposure at `t_ns`, and its row of ground truth.
+    fn expose(&mut self, t_ns: u64, q: [f64; 3]) -> Result<()> {
+        let stamp = Stamp::new(t_ns, self.m.frames);
+        let p = self.frame_period_ns;
+        self.next_frame_ns += p * (t_ns.saturating_sub(self.next_frame_ns) / p + 1);
+        if let Some(f) = Camera::grab(&mut self.twin, stamp).map_err(|e| anyhow::anyhow!("{e}"))? {
+            self.m.frames += 1;
+            if let Ok(mut g) = self.frames.lock() {
+                *g = Some(f);
+            }
+        }
+        let tr = self.twin.truth();
+        let tip = tr.camera.translation.vector;
+        self.rows.push(TruthRow {
+            t_ns,
+            active: std::mem::take(&mut self.active_since_frame),
+            q,
+            tip: [tip[0], tip[1], tip[2]],
+            progress_m: tr.progress_m,
+            insertion_m: tr.insertion_m,
+            fmax: tr
+                .contacts
+                .iter()
+                .map(|c| c.normal_force_n)
+                .fold(0.0, f64::max),
+            pen_m: tr.max_penetration_m,
+            bending_j: tr.bending_energy_j,
+            torsion_j: tr.torsion_energy_j,
+        });
+        Ok(())
+    }
+
+    /// How far the world is behind the scaled wall clock after a step that began at
+    /// `step_start_ns`.
+    fn note_lag(&mut self, t0: Instant, step_start_ns: u64) {
+        let wall_ns = (t0.elapsed().as_nanos() as f64 * self.time_scale) as u64;
+        let now_ns = self.twin.time_ns();
+        let lag = wall_ns.saturating_sub(now_ns);
+        self.m.max_lag_ms = self.m.max_lag_ms.max(lag as f64 * 1e-6);
+        if lag > 2 * self.frame_period_ns {
+            self.m.behind_s += (now_ns - step_start_ns) as f64 * 1e-9;
+        }
+    }
+
+    /// The ground truth over the session (from the first to the last frame with motion
+    /// commanded), written to `truth.csv` and `truth.json`.
+    fn finish(mut self, stop_reason: String, launch: Instant, out: &Path) -> Result<TruthMetrics> {
+        let m = &mut self.m;
+        m.stop_reason = stop_reason;
+        m.wall_time_s = launch.elapsed().as_secs_f64();
+        m.world_time_s = self.twin.time_ns() as f64 * 1e-9;
+        let end = self.twin.truth();
+        m.progress_m = end.progress_m;
+        m.insertion_m = end.insertion_m;
+        m.q3_m = end.q[2];
+        session_truth(m, &self.rows, self.frame_period_ns);
+        write_atomic(&out.join("truth.csv"), &truth_csv(&self.rows))?;
+        write_atomic(&out.join("truth.json"), &serde_json::to_string_pretty(&m)?)?;
+        if m.max_lag_ms > 2.0 * self.frame_period_ns as f64 * 1e-6 {
+            eprintln!(
+                "warning: the emulated world fell behind the wall clock by up to {:.0} ms ({:.1} s of world time more than two frames behind): this machine cannot simulate at --time-scale {}; lower it (and the robot's hardware.clock.time_scale)",
+                m.max_lag_ms, m.behind_s, self.time_scale
+            );
+        }
+        Ok(self.m)
+    }
 }
 
 /// Refuses a time scale outside (0, 1] and a grating window that is not positive.

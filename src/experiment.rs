@@ -34,6 +34,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use endotwin_controller::supervisor::Mode;
 use endotwin_controller::{ControlMethod, InsertionMode, Method};
 use endotwin_sim::anatomy::{Anatomy, AnatomyShape};
 use endotwin_sim::config::PhantomConfig;
@@ -439,13 +440,13 @@ impl Clinical {
             if f.get(croi).map(|v| *v != "1").unwrap_or(true) {
                 c.lumen_lost_s += dt;
             }
-            let mode = f.get(cmode).copied().unwrap_or("");
-            let now_retracting = num(&f, ccmd) < -1e-6 || mode == "retract";
+            let mode = f.get(cmode).copied().and_then(Mode::from_name);
+            let now_retracting = num(&f, ccmd) < -1e-6 || mode == Some(Mode::Retract);
             if now_retracting && !retracting {
                 c.retractions += 1;
             }
             retracting = now_retracting;
-            let now_stopped = mode == "hold" || mode == "halted";
+            let now_stopped = matches!(mode, Some(Mode::Hold | Mode::Halted));
             if now_stopped && !stopped {
                 c.supervisor_stops += 1;
             }
@@ -997,8 +998,9 @@ pub fn benchmark_section(
     }
     // The paper's claim: planning lowers T_in, L_et, ||e|| and the elastic energy against the
     // visual MPC.
+    let (planning, visual) = (Controller::PLANNING.name, Controller::VISUAL_MPC.name);
     let has = |n: &str| controllers.iter().any(|c| c.name == n);
-    if has("planning") && has("visual-mpc") {
+    if has(planning) && has(visual) {
         s.push_str("\nThe paper's claim (planning lower than without planning, i.e. than `visual-mpc`):\n\n");
         for metric in [
             "t_in_s",
@@ -1008,8 +1010,7 @@ pub fn benchmark_section(
         ] {
             let Some(c) = comps.iter().find(|c| {
                 c.metric == metric
-                    && ((c.a == "planning" && c.b == "visual-mpc")
-                        || (c.a == "visual-mpc" && c.b == "planning"))
+                    && ((c.a == planning && c.b == visual) || (c.a == visual && c.b == planning))
             }) else {
                 continue;
             };
@@ -1017,7 +1018,7 @@ pub fn benchmark_section(
                 let _ = writeln!(s, "- {metric}: no data.");
                 continue;
             }
-            let sign = if c.a == "planning" { 1.0 } else { -1.0 };
+            let sign = if c.a == planning { 1.0 } else { -1.0 };
             let (d, lo, hi) = (
                 sign * c.mean_diff,
                 (sign * c.ci_low).min(sign * c.ci_high),
@@ -1155,7 +1156,10 @@ pub fn claim_section(cells: &[Cell]) -> String {
     let (mut agree, mut total) = (0, 0);
     for task in tasks {
         let find = |m: &str| cells.iter().find(|c| c.task == task && c.method == m);
-        let (Some(p), Some(n)) = (find("planning"), find("visual-mpc")) else {
+        let (Some(p), Some(n)) = (
+            find(Controller::PLANNING.name),
+            find(Controller::VISUAL_MPC.name),
+        ) else {
             let _ = writeln!(
                 s,
                 "- Task {task}: planning and visual-mpc are both needed for the comparison."
@@ -1838,8 +1842,8 @@ pub fn write_outputs(out: &Path, report: &ExperimentReport) -> Result<()> {
                 };
                 crate::plots::Fig7Row {
                     task,
-                    planning: pick("planning"),
-                    no_planning: pick("visual-mpc"),
+                    planning: pick(Controller::PLANNING.name),
+                    no_planning: pick(Controller::VISUAL_MPC.name),
                 }
             })
             .collect();

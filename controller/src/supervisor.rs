@@ -272,6 +272,20 @@ impl Mode {
             Mode::Halted => "halted",
         }
     }
+
+    /// Every mode, in order of severity.
+    pub const ALL: [Mode; 5] = [
+        Mode::Nominal,
+        Mode::Degraded,
+        Mode::Hold,
+        Mode::Retract,
+        Mode::Halted,
+    ];
+
+    /// The mode of a trace's `mode` column ([`Mode::name`]); none for anything else.
+    pub fn from_name(name: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == name)
+    }
 }
 
 /// What the supervisor did in one step.
