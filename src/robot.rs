@@ -894,6 +894,167 @@ pub struct RobotResult {
     pub trace: String,
 }
 
+/// Adds one step to the session's metrics; returns whether the MPC fell back this step.
+fn accumulate(
+    m: &mut RobotMetrics,
+    r: &StepRecord<'_>,
+    p: &RobotPlant,
+    dt_s: f64,
+    prev_q3: &mut Option<f64>,
+) -> bool {
+    let st = &r.frame.motors;
+    let fell_back = TelemetryStats {
+        e_px: &mut m.e_px,
+        e_norm: &mut m.e_norm,
+        fbg_energy_j: &mut m.fbg_energy_j,
+        shape_flow_error: &mut m.shape_flow_error,
+    }
+    .push(&r.step.telemetry, dt_s);
+    if p.inhibit.any() {
+        m.insertion_inhibited_s += dt_s;
+    }
+    m.camera_frames += r.frame.camera.is_some() as u64;
+    m.fbg_samples += r.frame.fbg.len() as u64;
+    m.encoder_insertion_m = st.position[2];
+    if let Some(q) = *prev_q3 {
+        m.q3_travel_m += (st.position[2] - q).abs();
+    }
+    *prev_q3 = Some(st.position[2]);
+    m.t_in_s = r.frame.stamp.seconds();
+    fell_back
+}
+
+/// The robot's own stops and insertion inhibits, on top of the controller's supervisor: the
+/// operator's signal, motor faults and missed replies, positions beyond the limits, the FBG
+/// energy, the lost lumen, a silent interrogator, and the insertion goal.
+struct SessionWatch {
+    stop: Arc<AtomicBool>,
+    safety: crate::safety::SafetyConfig,
+    watchdog: crate::hardware::Watchdog,
+    stop_insertion_energy_j: f64,
+    limits: endotwin_hal::MotorLimits,
+    goal: Option<f64>,
+    dt_s: f64,
+    lost_s: f64,
+    since_fbg_s: f64,
+    since_frame_s: f64,
+}
+
+impl SessionWatch {
+    fn new(cfg: &RobotConfig, stop: Arc<AtomicBool>, dt_s: f64) -> Self {
+        Self {
+            stop,
+            safety: cfg.scenario.safety.clone(),
+            watchdog: cfg.hardware.watchdog.clone(),
+            stop_insertion_energy_j: cfg.stop_insertion_energy_j(),
+            limits: cfg.scenario.twin.motors.clone(),
+            goal: cfg.scenario.goal.insertion_m,
+            dt_s,
+            lost_s: 0.0,
+            since_fbg_s: 0.0,
+            since_frame_s: 0.0,
+        }
+    }
+
+    /// This step's verdict; sets the plant's energy and lumen inhibits.
+    fn check(&mut self, r: &StepRecord<'_>, p: &mut RobotPlant) -> Flow {
+        let dt_s = self.dt_s;
+        let t = &r.step.telemetry;
+        let st = &r.frame.motors;
+        // Lost lumen: no lumen found, or no frame for more than three periods.
+        self.since_frame_s = if r.frame.camera.is_some() {
+            0.0
+        } else {
+            self.since_frame_s + dt_s
+        };
+        // A black or saturated frame that arrived counts as a frame without a lumen.
+        let occluded = r.supervisor.lumen_occluded();
+        if t.roi_found == Some(false)
+            || t.y.is_none()
+            || occluded
+            || self.since_frame_s > 3.0 * dt_s
+        {
+            self.lost_s += dt_s;
+        } else if t.roi_found == Some(true) {
+            self.lost_s = 0.0;
+        }
+        self.since_fbg_s = if r.frame.fbg.is_empty() {
+            self.since_fbg_s + dt_s
+        } else {
+            0.0
+        };
+        let stop = |reason: String| Flow::Stop {
+            success: false,
+            reason,
+        };
+        if self.stop.load(Ordering::SeqCst) {
+            return stop("stopped by the operator (signal)".into());
+        }
+        if let Some(k) = st.faults.iter().position(|f| f.any() && !f.no_response) {
+            return stop(format!("safety: motor q{} fault {:?}", k + 1, st.faults[k]));
+        }
+        if p.missed.exceeded() {
+            return stop(format!("safety: a servo did not answer in {} consecutive steps (hardware.watchdog.max_missed_motor_reads = {})", p.missed.streak(), p.missed.max()));
+        }
+        let (l, margin) = (&self.limits, self.watchdog.position_margin);
+        for k in 0..3 {
+            if st.position[k] < l.position_min[k] - margin
+                || st.position[k] > l.position_max[k] + margin
+            {
+                return stop(format!(
+                    "safety: q{} = {:.4} beyond its limits [{}, {}]",
+                    k + 1,
+                    st.position[k],
+                    l.position_min[k],
+                    l.position_max[k]
+                ));
+            }
+        }
+        let energy = t
+            .energy_fbg_j
+            .into_iter()
+            .chain(t.energy_measured_j)
+            .fold(f64::NAN, f64::max);
+        if energy > self.safety.max_elastic_energy_j {
+            return stop(format!(
+                "safety: FBG elastic energy {energy:.3} J > {:.3} J",
+                self.safety.max_elastic_energy_j
+            ));
+        }
+        // Hysteresis: insertion resumes below 90 % of the stop-insertion energy.
+        if energy > self.stop_insertion_energy_j {
+            p.inhibit.energy = true;
+        } else if energy.partial_cmp(&(0.9 * self.stop_insertion_energy_j))
+            != Some(std::cmp::Ordering::Greater)
+        {
+            p.inhibit.energy = false;
+        }
+        if self.lost_s > self.safety.lost_lumen_timeout_s {
+            return stop(format!(
+                "stopped safely: lumen lost for {:.1} s",
+                self.lost_s
+            ));
+        }
+        p.inhibit.lumen = self.lost_s > self.safety.lost_lumen_stop_insertion_s;
+        if self.since_fbg_s > self.watchdog.fbg_timeout_s {
+            return stop(format!(
+                "safety: no FBG sample for {:.2} s (energy unenforceable)",
+                self.since_fbg_s
+            ));
+        }
+        match self.goal {
+            Some(g) if st.position[2] >= g => Flow::Stop {
+                success: true,
+                reason: format!(
+                    "goal reached: insertion q3 {:.4} m >= {g:.4} m",
+                    st.position[2]
+                ),
+            },
+            _ => Flow::Continue,
+        }
+    }
+}
+
 /// Runs one robot session. The trace and metrics are written (to `opts.out`) on every exit
 /// path after the devices connected, including a device failure and a signal.
 pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result<RobotResult> {
@@ -935,14 +1096,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
     };
     let mut trace = String::from(ROBOT_TRACE_HEADER);
     trace.push('\n');
-    let safety = cfg.scenario.safety.clone();
-    let watchdog = cfg.hardware.watchdog.clone();
-    let stop_insertion_energy_j = cfg.stop_insertion_energy_j();
-    let limits = cfg.scenario.twin.motors.clone();
-    let goal = cfg.scenario.goal.insertion_m;
-    let mut lost_s = 0.0;
-    let mut since_fbg_s = 0.0;
-    let mut since_frame_s = 0.0;
+    let mut watch = SessionWatch::new(cfg, stop, dt_s);
     let mut prev_q3: Option<f64> = None;
     let mut fallbacks = 0;
     let mut recorder = opts.recorder.take();
@@ -961,130 +1115,10 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
                 record_error.get_or_insert(e.to_string());
             }
         }
-        let t = &r.step.telemetry;
-        let st = &r.frame.motors;
-        if (TelemetryStats {
-            e_px: &mut m.e_px,
-            e_norm: &mut m.e_norm,
-            fbg_energy_j: &mut m.fbg_energy_j,
-            shape_flow_error: &mut m.shape_flow_error,
-        })
-        .push(t, dt_s)
-        {
+        if accumulate(&mut m, r, p, dt_s, &mut prev_q3) {
             fallbacks += 1;
         }
-        if p.inhibit.any() {
-            m.insertion_inhibited_s += dt_s;
-        }
-        m.camera_frames += r.frame.camera.is_some() as u64;
-        m.fbg_samples += r.frame.fbg.len() as u64;
-        m.encoder_insertion_m = st.position[2];
-        if let Some(q) = prev_q3 {
-            m.q3_travel_m += (st.position[2] - q).abs();
-        }
-        prev_q3 = Some(st.position[2]);
-        m.t_in_s = r.frame.stamp.seconds();
-        // Lost lumen: no lumen found, or no frame for more than three periods.
-        since_frame_s = if r.frame.camera.is_some() {
-            0.0
-        } else {
-            since_frame_s + dt_s
-        };
-        // A black or saturated frame that arrived counts as a frame without a lumen.
-        let occluded = r.supervisor.lumen_occluded();
-        if t.roi_found == Some(false) || t.y.is_none() || occluded || since_frame_s > 3.0 * dt_s {
-            lost_s += dt_s;
-        } else if t.roi_found == Some(true) {
-            lost_s = 0.0;
-        }
-        since_fbg_s = if r.frame.fbg.is_empty() {
-            since_fbg_s + dt_s
-        } else {
-            0.0
-        };
-        let energy = t
-            .energy_fbg_j
-            .into_iter()
-            .chain(t.energy_measured_j)
-            .fold(f64::NAN, f64::max);
-        if stop.load(Ordering::SeqCst) {
-            return Flow::Stop {
-                success: false,
-                reason: "stopped by the operator (signal)".into(),
-            };
-        }
-        if let Some(k) = st.faults.iter().position(|f| f.any() && !f.no_response) {
-            return Flow::Stop {
-                success: false,
-                reason: format!("safety: motor q{} fault {:?}", k + 1, st.faults[k]),
-            };
-        }
-        if p.missed.exceeded() {
-            return Flow::Stop {
-                success: false,
-                reason: format!("safety: a servo did not answer in {} consecutive steps (hardware.watchdog.max_missed_motor_reads = {})", p.missed.streak(), p.missed.max()),
-            };
-        }
-        for k in 0..3 {
-            if st.position[k] < limits.position_min[k] - watchdog.position_margin
-                || st.position[k] > limits.position_max[k] + watchdog.position_margin
-            {
-                return Flow::Stop {
-                    success: false,
-                    reason: format!(
-                        "safety: q{} = {:.4} beyond its limits [{}, {}]",
-                        k + 1,
-                        st.position[k],
-                        limits.position_min[k],
-                        limits.position_max[k]
-                    ),
-                };
-            }
-        }
-        if energy > safety.max_elastic_energy_j {
-            return Flow::Stop {
-                success: false,
-                reason: format!(
-                    "safety: FBG elastic energy {energy:.3} J > {:.3} J",
-                    safety.max_elastic_energy_j
-                ),
-            };
-        }
-        // Hysteresis: insertion resumes below 90 % of the stop-insertion energy.
-        if energy > stop_insertion_energy_j {
-            p.inhibit.energy = true;
-        } else if energy.partial_cmp(&(0.9 * stop_insertion_energy_j))
-            != Some(std::cmp::Ordering::Greater)
-        {
-            p.inhibit.energy = false;
-        }
-        if lost_s > safety.lost_lumen_timeout_s {
-            return Flow::Stop {
-                success: false,
-                reason: format!("stopped safely: lumen lost for {lost_s:.1} s"),
-            };
-        }
-        p.inhibit.lumen = lost_s > safety.lost_lumen_stop_insertion_s;
-        if since_fbg_s > watchdog.fbg_timeout_s {
-            return Flow::Stop {
-                success: false,
-                reason: format!(
-                    "safety: no FBG sample for {since_fbg_s:.2} s (energy unenforceable)"
-                ),
-            };
-        }
-        if let Some(g) = goal {
-            if st.position[2] >= g {
-                return Flow::Stop {
-                    success: true,
-                    reason: format!(
-                        "goal reached: insertion q3 {:.4} m >= {g:.4} m",
-                        st.position[2]
-                    ),
-                };
-            }
-        }
-        Flow::Continue
+        watch.check(r, p)
     });
     m.wall_time_s = wall.elapsed().as_secs_f64();
     m.mpc_fallbacks = fallbacks;
