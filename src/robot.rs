@@ -827,36 +827,39 @@ pub struct RobotMetrics {
 }
 
 /// The robot trace's columns (one row per step; no truth).
-pub const ROBOT_TRACE_HEADER: &str = "t_ns,seq,late_ms,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,sent1_rad_s,sent2_rad_s,sent3_m_s,supervised,inhibit,law,camera,fbg_samples,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error";
+/// The robot trace's columns after the loop's ([`crate::trace::LOOP_COLUMNS`] of
+/// [`crate::trace::TRACE_HEADER`], the same columns as the twin's trace): how late the step
+/// started, the velocities the driver sent (quantised to the servos' resolution), the
+/// insertion inhibits (bit 0 overrun, 1 energy, 2 lost lumen), whether a frame and how many
+/// FBG samples arrived, and the supervisor's mode and detections.
+pub const ROBOT_TRACE_COLUMNS: &str =
+    "late_ms,sent1_rad_s,sent2_rad_s,sent3_m_s,inhibit,camera,fbg_samples,supervisor_mode,detections";
+
+/// The robot trace's header: the loop's columns of the twin's trace, then
+/// [`ROBOT_TRACE_COLUMNS`]; no truth.
+pub fn robot_trace_header() -> String {
+    let loop_cols: Vec<&str> = crate::trace::TRACE_HEADER
+        .split(',')
+        .take(crate::trace::LOOP_COLUMNS)
+        .collect();
+    format!("{},{ROBOT_TRACE_COLUMNS}", loop_cols.join(","))
+}
 
 fn trace_row(r: &StepRecord<'_>, p: &RobotPlant) -> String {
-    let m = &r.frame.motors;
-    let t = &r.step.telemetry;
+    let row = crate::trace::loop_record(r);
     let inh = p.inhibit;
     let code = (inh.overrun as u8) | (inh.energy as u8) << 1 | (inh.lumen as u8) << 2;
     format!(
-        "{},{},{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:?},{},{},{}",
-        r.frame.stamp.t_ns,
-        r.frame.stamp.seq,
+        "{},{:.3},{},{},{},{code},{},{},{},{}",
+        row.loop_csv(),
         p.late_ms,
-        m.position[0],
-        m.position[1],
-        m.position[2],
-        m.velocity[0],
-        m.velocity[1],
-        m.velocity[2],
-        r.step.command.velocity[0],
-        r.step.command.velocity[1],
-        r.step.command.velocity[2],
         p.last_sent[0],
         p.last_sent[1],
         p.last_sent[2],
-        r.supervised as u8,
-        code,
-        t.law,
         r.frame.camera.is_some() as u8,
         r.frame.fbg.len(),
-        crate::twin_run::telemetry_columns(t),
+        row.supervisor_mode,
+        row.detections,
     )
 }
 
@@ -1094,7 +1097,7 @@ pub fn run(cfg: &RobotConfig, base_dir: &Path, mut opts: RobotOptions) -> Result
         time_scale: cfg.hardware.clock.time_scale,
         ..Default::default()
     };
-    let mut trace = String::from(ROBOT_TRACE_HEADER);
+    let mut trace = robot_trace_header();
     trace.push('\n');
     let mut watch = SessionWatch::new(cfg, stop, dt_s);
     let mut prev_q3: Option<f64> = None;

@@ -176,7 +176,67 @@ pub struct TraceRow {
     pub reductions: Option<f64>,
 }
 
+/// The columns of [`TRACE_HEADER`] a robot knows too (the loop's reading and command and the
+/// controller's telemetry, `t_ns` to `shape_flow_error`): the robot's trace starts with them.
+pub const LOOP_COLUMNS: usize = 25;
+
+/// A trace row with what the loop knows at one step (reading, sent command, telemetry, the
+/// supervisor, the loop reduction); the twin's truth left at its defaults. Shared by the
+/// twin's trace (which adds the truth) and the robot's.
+pub fn loop_record(r: &crate::runner::StepRecord<'_>) -> TraceRow {
+    let m = &r.frame.motors;
+    let t = &r.step.telemetry;
+    TraceRow {
+        t_ns: r.frame.stamp.t_ns,
+        seq: r.frame.stamp.seq,
+        q1_rad: m.position[0],
+        q2_rad: m.position[1],
+        q3_m: m.position[2],
+        qd1_rad_s: m.velocity[0],
+        qd2_rad_s: m.velocity[1],
+        qd3_m_s: m.velocity[2],
+        cmd1_rad_s: r.sent.velocity[0],
+        cmd2_rad_s: r.sent.velocity[1],
+        cmd3_m_s: r.sent.velocity[2],
+        supervised: r.supervised,
+        law: t.law,
+        roi_found: t.roi_found,
+        y_u_px: t.y.map(|y| y[0]),
+        y_v_px: t.y.map(|y| y[1]),
+        e_u_px: t.e_px.map(|e| e[0]),
+        e_v_px: t.e_px.map(|e| e[1]),
+        insertion_scale: t.insertion_scale,
+        mpc_cost: t.mpc_cost,
+        mpc_iterations: t.mpc_iterations,
+        fallback: t.fallback.is_some(),
+        energy_fbg_j: t.energy_fbg_j,
+        energy_predicted_j: t.energy_predicted_j,
+        shape_flow_error: t.shape_flow_error,
+        supervisor_mode: r.supervisor.mode.name(),
+        detections: r
+            .supervisor
+            .detections
+            .iter()
+            .map(|d| d.name())
+            .collect::<Vec<_>>()
+            .join(" "),
+        reduction: t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
+        reductions: t.reduction.map(|r| r.count as f64),
+        ..TraceRow::default()
+    }
+}
+
 impl TraceRow {
+    /// The first [`LOOP_COLUMNS`] columns as CSV (no field of them holds a comma).
+    pub fn loop_csv(&self) -> String {
+        let line = self.to_csv();
+        let mut fields = line.split(',');
+        (&mut fields)
+            .take(LOOP_COLUMNS)
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+
     /// The row as one CSV line, without its line end.
     pub fn to_csv(&self) -> String {
         let mut w = csv::WriterBuilder::new()
@@ -231,6 +291,12 @@ mod tests {
     #[test]
     fn the_fields_give_the_header() {
         assert_eq!(TraceRow::header(), TRACE_HEADER);
+        let names: Vec<&str> = TRACE_HEADER.split(',').collect();
+        assert_eq!(names[LOOP_COLUMNS - 1], "shape_flow_error");
+        assert_eq!(
+            names[LOOP_COLUMNS], "tip_x_m",
+            "the truth follows the loop's columns"
+        );
     }
 
     #[test]

@@ -160,33 +160,6 @@ pub fn build_with(
 
 pub use crate::trace::{TraceRow, TRACE_HEADER};
 
-/// The controller's telemetry columns of a trace row, shared by the twin's and the robot's
-/// traces: `roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,
-/// fallback,energy_fbg_j,energy_predicted_j,shape_flow_error` (empty where absent).
-pub fn telemetry_columns(t: &endotwin_controller::Telemetry) -> String {
-    format!(
-        "{},{},{},{},{},{},{},{},{},{},{},{}",
-        t.roi_found
-            .map(|b| (b as u8).to_string())
-            .unwrap_or_default(),
-        opt(t.y.map(|y| y[0])),
-        opt(t.y.map(|y| y[1])),
-        opt(t.e_px.map(|e| e[0])),
-        opt(t.e_px.map(|e| e[1])),
-        t.insertion_scale,
-        opt(t.mpc_cost),
-        t.mpc_iterations,
-        t.fallback.is_some() as u8,
-        opt(t.energy_fbg_j),
-        opt(t.energy_predicted_j),
-        opt(t.shape_flow_error),
-    )
-}
-
-fn opt(v: Option<f64>) -> String {
-    v.map(|x| x.to_string()).unwrap_or_default()
-}
-
 /// One trace row (CSV, without its line end): [`trace_record`] written out.
 pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> String {
     trace_record(r, truth).to_csv()
@@ -194,8 +167,6 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
 
 /// One step's [`TraceRow`]: the loop's record and the twin's truth.
 pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> TraceRow {
-    let m = &r.frame.motors;
-    let t = &r.step.telemetry;
     let tip = truth.camera.translation.vector;
     let fmax = truth
         .contacts
@@ -204,31 +175,6 @@ pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth)
         .fold(0.0, f64::max);
     let loop_params = endotwin_controller::loops::LoopParams::default();
     TraceRow {
-        t_ns: r.frame.stamp.t_ns,
-        seq: r.frame.stamp.seq,
-        q1_rad: m.position[0],
-        q2_rad: m.position[1],
-        q3_m: m.position[2],
-        qd1_rad_s: m.velocity[0],
-        qd2_rad_s: m.velocity[1],
-        qd3_m_s: m.velocity[2],
-        cmd1_rad_s: r.sent.velocity[0],
-        cmd2_rad_s: r.sent.velocity[1],
-        cmd3_m_s: r.sent.velocity[2],
-        supervised: r.supervised,
-        law: t.law,
-        roi_found: t.roi_found,
-        y_u_px: t.y.map(|y| y[0]),
-        y_v_px: t.y.map(|y| y[1]),
-        e_u_px: t.e_px.map(|e| e[0]),
-        e_v_px: t.e_px.map(|e| e[1]),
-        insertion_scale: t.insertion_scale,
-        mpc_cost: t.mpc_cost,
-        mpc_iterations: t.mpc_iterations,
-        fallback: t.fallback.is_some(),
-        energy_fbg_j: t.energy_fbg_j,
-        energy_predicted_j: t.energy_predicted_j,
-        shape_flow_error: t.shape_flow_error,
         tip_x_m: tip[0],
         tip_y_m: tip[1],
         tip_z_m: tip[2],
@@ -238,14 +184,6 @@ pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth)
         torsion_j: truth.torsion_energy_j,
         max_contact_n: fmax,
         max_penetration_m: truth.max_penetration_m,
-        supervisor_mode: r.supervisor.mode.name(),
-        detections: r
-            .supervisor
-            .detections
-            .iter()
-            .map(|d| d.name())
-            .collect::<Vec<_>>()
-            .join(" "),
         true_q1_rad: truth.q[0],
         true_q2_rad: truth.q[1],
         true_q3_m: truth.q[2],
@@ -253,8 +191,7 @@ pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth)
         wall_displacement_max_m: truth.tissue.as_ref().map(|t| t.max_wall_displacement_m),
         loops: endotwin_controller::loops::find_loops(&truth.joint_points_m, &loop_params).len(),
         turning_rad: endotwin_controller::loops::turning_angle_rad(&truth.joint_points_m),
-        reduction: t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
-        reductions: t.reduction.map(|r| r.count as f64),
+        ..crate::trace::loop_record(r)
     }
 }
 

@@ -285,9 +285,32 @@ fn robot_against_emulator_matches_the_twin_run() {
     let rob = json(&rob_out.join("metrics.json"));
     let truth = json(&emu_out.join("truth.json"));
     let trace = fs::read_to_string(rob_out.join("trace.csv")).unwrap();
+    let header = trace.lines().next().unwrap();
     assert!(
-        !trace.lines().next().unwrap().contains("progress"),
+        !header.contains("progress"),
         "the robot trace has no truth columns"
+    );
+    // Its first columns are the twin trace's loop columns, by name and in order.
+    let twin_header = fs::read_to_string(dir.join("run").join("trace.csv")).unwrap();
+    let twin_cols: Vec<&str> = twin_header.lines().next().unwrap().split(',').collect();
+    let robot_cols: Vec<&str> = header.split(',').collect();
+    let n = endotwin::trace::LOOP_COLUMNS;
+    assert_eq!(robot_cols[..n], twin_cols[..n], "{header}");
+    let modes = trace
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            l.split(',').nth(
+                robot_cols
+                    .iter()
+                    .position(|c| *c == "supervisor_mode")
+                    .unwrap(),
+            )
+        })
+        .collect::<std::collections::BTreeSet<_>>();
+    assert!(
+        modes.contains("nominal"),
+        "supervisor modes in the robot trace: {modes:?}"
     );
     assert_eq!(rob["depth_source"], "shading");
     assert_eq!(rob["success"], true);
