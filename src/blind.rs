@@ -285,11 +285,7 @@ pub fn run_one(
             }
             last_fbg = e.points_m;
         }
-        let fmax = truth
-            .contacts
-            .iter()
-            .map(|c| c.normal_force_n)
-            .fold(0.0, f64::max);
+        let fmax = truth.max_contact_force_n();
         out.max_patch_force_n = out.max_patch_force_n.max(fmax);
         if let Some(tt) = &truth.tissue {
             out.max_total_force_n = out.max_total_force_n.max(tt.total_normal_force_n);

@@ -738,11 +738,7 @@ impl World {
             tip: [tip[0], tip[1], tip[2]],
             progress_m: tr.progress_m,
             insertion_m: tr.insertion_m,
-            fmax: tr
-                .contacts
-                .iter()
-                .map(|c| c.normal_force_n)
-                .fold(0.0, f64::max),
+            fmax: tr.max_contact_force_n(),
             pen_m: tr.max_penetration_m,
             bending_j: tr.bending_energy_j,
             torsion_j: tr.torsion_energy_j,

@@ -494,11 +494,7 @@ impl TwinEnv {
         };
 
         let t = ep.twin.truth();
-        let fmax = t
-            .contacts
-            .iter()
-            .map(|c| c.normal_force_n)
-            .fold(0.0, f64::max);
+        let fmax = t.max_contact_force_n();
         let window =
             ((safety.contact_force_window_s / (period_ns as f64 * 1e-9)).round() as usize).max(1);
         if ep.recent_force.len() == window {

@@ -63,11 +63,7 @@ pub fn truth_view<'a>(
         depth_m,
         bending_energy_j: truth.bending_energy_j,
         torsion_energy_j: truth.torsion_energy_j,
-        max_contact_force_n: truth
-            .contacts
-            .iter()
-            .map(|c| c.normal_force_n)
-            .fold(0.0, f64::max),
+        max_contact_force_n: truth.max_contact_force_n(),
         max_penetration_m: truth.max_penetration_m,
         progress_m: truth.progress_m,
         contact_points_m: truth.contacts.iter().map(|c| c.point_m).collect(),

@@ -168,11 +168,7 @@ pub fn trace_row(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) ->
 /// One step's [`TraceRow`]: the loop's record and the twin's truth.
 pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth) -> TraceRow {
     let tip = truth.camera.translation.vector;
-    let fmax = truth
-        .contacts
-        .iter()
-        .map(|c| c.normal_force_n)
-        .fold(0.0, f64::max);
+    let fmax = truth.max_contact_force_n();
     let loop_params = endotwin_controller::loops::LoopParams::default();
     TraceRow {
         tip_x_m: tip[0],
@@ -313,11 +309,7 @@ pub fn run_scenario(scenario: &Scenario, base_dir: &Path, opts: &RunOptions) -> 
                 metrics.deep_region_iou.push(iou, dt_s);
             }
         }
-        let fmax = truth
-            .contacts
-            .iter()
-            .map(|c| c.normal_force_n)
-            .fold(0.0, f64::max);
+        let fmax = truth.max_contact_force_n();
         metrics.contact_force_n.push(fmax, dt_s);
         if let Some(tt) = &truth.tissue {
             metrics

@@ -67,3 +67,13 @@ pub struct ScopeTruth {
     /// The colon's deformed state (compliant phantoms only, see [`crate::tissue`]).
     pub tissue: Option<crate::tissue::TissueTruth>,
 }
+
+impl ScopeTruth {
+    /// The largest normal force of the wall contacts, N (0 without contact).
+    pub fn max_contact_force_n(&self) -> f64 {
+        self.contacts
+            .iter()
+            .map(|c| c.normal_force_n)
+            .fold(0.0, f64::max)
+    }
+}

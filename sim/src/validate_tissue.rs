@@ -367,12 +367,7 @@ mod tests {
             if k % 10 == 0 {
                 let t = body.truth();
                 cmd = scripted_command(&t, &phantom, 0.02);
-                fmax = fmax.max(
-                    t.contacts
-                        .iter()
-                        .map(|c| c.normal_force_n)
-                        .fold(0.0, f64::max),
-                );
+                fmax = fmax.max(t.max_contact_force_n());
                 moved = moved.max(t.tissue.as_ref().unwrap().max_centreline_displacement_m);
             }
             body.step(cmd);
