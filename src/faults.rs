@@ -17,7 +17,8 @@ use std::collections::VecDeque;
 use std::ops::{Deref, DerefMut};
 
 use endotwin_hal::{
-    Camera, CameraFrame, DeviceError, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors, Stamp,
+    Camera, CameraFrame, DeviceError, FbgInterrogator, FbgSample, MotorCommand, MotorState, Motors,
+    Stamp,
 };
 use endotwin_sim::rng::SimRng;
 use endotwin_sim::twin::Twin;
@@ -585,9 +586,8 @@ impl<P: Plant + FaultHooks> Plant for FaultyPlant<P> {
                 self.inner.advance_to(Stamp::new(due, t.seq))?;
             }
             if let Some((_, cmd)) = self.queue.pop_front() {
-                Motors::command(&mut self.inner, &cmd).map_err(|e| {
-                    PlantError(format!("{}: delayed command: {e}", e.device()))
-                })?;
+                Motors::command(&mut self.inner, &cmd)
+                    .map_err(|e| PlantError(format!("{}: delayed command: {e}", e.device())))?;
             }
         }
         self.now_ns = t.t_ns;
