@@ -50,19 +50,26 @@
 //!   swings ±25 % with the dither's phase: the scope's lag and the tendons' backlash); the
 //!   servo then adapts at the former 30 (at 600 its motions inside the tendons' dead band
 //!   shrank q1 -> v from 146 to 11 px/rad within 3.5 s and exploration restarted).
-//! * After (Task 1, seed 1, oracle depth, planning, 20 s): exploration ends at t = 10.3 s
-//!   (it lasts at least two 4 s patterns), Ĵ ≈ [[10.5, -150], [134, 12]] px/rad at the four
-//!   picked states against J_fd [[0.5..5.3, -140..-178], [113..168, -1..-11]]: relative
-//!   error 0.176, 0.191, 0.154, 0.162 (worst 0.191, little margin).
+//! * After (Task 1, seed 1, oracle depth, planning, 20 s; before the MPC's passive-energy
+//!   table): exploration ends at t = 10.3 s (it lasts at least two 4 s patterns),
+//!   Ĵ ≈ [[10.5, -150], [134, 12]] px/rad at the four picked states against
+//!   J_fd [[0.5..5.3, -140..-178], [113..168, -1..-11]]: relative error 0.176, 0.191, 0.154,
+//!   0.162 (worst 0.191, little margin).
 //! * Over seeds (December 2026, the same code, before the MPC's passive-energy table): seed 1
 //!   is the favourable one. Worst state per seed 0.191, 0.289, 0.299, 0.280, 0.292, 0.258
 //!   (seeds 1-6; 0.268 ± 0.040), mean over a seed's states 0.171, 0.221, 0.228, 0.227, 0.243,
 //!   0.203 (0.216 ± 0.026; 0.207 over seeds 1-3): the 20 % goal holds at every state of one
 //!   seed in six, and on average over states it is missed by a little. Exploration ends at
-//!   the same step with the same Ĵ at every seed (t = 10.3 s); the runs part afterwards. What
-//!   is left is mostly
-//!   that J_fd varies by 30 % over the servo's range of q while Ĵ is nearly flat (the
-//!   networks learned where the dither took them), and small positive off-diagonals.
+//!   the same step with the same Ĵ at every seed (t = 10.3 s); the runs part afterwards.
+//! * With the MPC's passive-energy table (`EnergyModel::passive_table`: the same energies up
+//!   to rounding, a different closed-loop path after exploration): worst state per seed 0.321,
+//!   0.332, 0.209, 0.227, 0.262, 0.363 (0.286 ± 0.062), mean over a seed's states 0.236, 0.244,
+//!   0.175, 0.186, 0.212, 0.238 (0.215 ± 0.029; 0.218 over seeds 1-3, the test's figure against
+//!   [`MEAN_LIMIT`]; its largest worst state 0.332 against [`PER_SEED_LIMIT`]). The mean is
+//!   that of the code before it; seed 1's worst (0.191 -> 0.321) is one draw of the spread.
+//! * What is left is mostly that J_fd varies by 30 % over the servo's range of q while Ĵ is
+//!   nearly flat (the networks learned where the dither took them), and small positive
+//!   off-diagonals.
 //! * Opt-in: the scenarios keep the paper's gradient law at 30 and the sigma rule, which this
 //!   test sets explicitly (`scenario()`). With the repair the closed loop got worse on shortened
 //!   Tasks 1-2 (exploration adds ~9 s and ~550 mm of tip path, and the visual MPC chatters: its

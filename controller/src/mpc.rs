@@ -239,19 +239,32 @@ fn rollout(p: &MpcProblem, u: &[[f64; 3]], with_grad: bool) -> Rollout {
     };
     let mut hist: Vec<Vec<f64>> = Vec::new();
     let mut bands: Vec<f64> = Vec::new();
+    // The passive profile's energy at every whole shift the horizon's insertion can reach (one
+    // pass over the profile each, instead of one per evaluation below).
+    let table = p.shape.map(|sh| {
+        let cells = n as f64 * p.vmax[2].abs() * p.dt_s / sh.energy.profile.ds_m;
+        let reach = if cells.is_finite() {
+            cells.ceil() as usize
+        } else {
+            0
+        };
+        sh.energy
+            .passive_table((reach + 2).min(sh.energy.profile.cells.len()))
+    });
+    let table = table.as_ref();
     // E(t+k) from the stacked history, with its gradients when asked.
     let energy_at = |hist: &[Vec<f64>], bands: &[f64], model: &EnergyModel, out: &mut Rollout| {
         let refs: Vec<&[f64]> = hist.iter().map(|v| v.as_slice()).collect();
         if with_grad {
             let mut g = vec![vec![0.0; hist[0].len()]; hist.len()];
-            let ek = model.energy_stacked(&refs, bands, Some(&mut g[..]));
+            let ek = model.energy_stacked_with(&refs, bands, Some(&mut g[..]), table);
             let h = 1e-7;
             let mut b = bands.to_vec();
             let du3: Vec<f64> = (0..bands.len())
                 .map(|j| {
                     let keep = b[j];
                     b[j] = keep + h;
-                    let ep = model.energy_stacked(&refs, &b, None);
+                    let ep = model.energy_stacked_with(&refs, &b, None, table);
                     b[j] = keep;
                     (ep - ek) / h * p.vmax[2] * p.dt_s
                 })
@@ -260,7 +273,8 @@ fn rollout(p: &MpcProblem, u: &[[f64; 3]], with_grad: bool) -> Rollout {
             out.grad_hist.push(g);
             out.grad_u3.push(du3);
         } else {
-            out.energy.push(model.energy_stacked(&refs, bands, None));
+            out.energy
+                .push(model.energy_stacked_with(&refs, bands, None, table));
         }
     };
     if let Some(sh) = p.shape {

@@ -370,7 +370,93 @@ impl EnergyModel<'_> {
         &self,
         s_a_hist: &[&[f64]],
         inserted_m: &[f64],
+        grad: Option<&mut [Vec<f64>]>,
+    ) -> f64 {
+        self.energy_stacked_with(s_a_hist, inserted_m, grad, None)
+    }
+
+    /// The energy of s_p, the Kalman estimate laid `shift` cells proximal of the active part
+    /// (the last part of [`EnergyModel::energy_stacked`]), at every whole shift 0 ..=
+    /// `max_shift_cells`, in J.
+    ///
+    /// Between two whole shifts this energy is exactly linear in the shift (each cell of s_p
+    /// overlaps the same two grid cells, by lengths linear in the shift), so the table and a
+    /// linear interpolation give it at any shift for the cost of one lookup instead of a pass
+    /// over the whole profile. The MPC's rollout evaluates the stacked energy once per stage and
+    /// once more per insertion band for its difference quotient, so without the table most of
+    /// the controller's time went into re-laying the same passive profile.
+    pub fn passive_table(&self, max_shift_cells: usize) -> PassiveTable {
+        PassiveTable {
+            energy_j: (0..=max_shift_cells)
+                .map(|m| {
+                    let mut e = 0.0;
+                    self.add_passive_energy(m as f64, &mut e);
+                    e
+                })
+                .collect(),
+        }
+    }
+
+    /// Adds the energy of s_p laid `shift` cells proximal of the active part to `e`, in J
+    /// (see [`EnergyModel::passive_table`]).
+    fn add_passive_energy(&self, shift: f64, e: &mut f64) {
+        let pr = self.profile;
+        let na = pr.n_active;
+        let len = pr.cells.len().min(self.passive.len());
+        let mut s0 = na as f64;
+        while s0 + shift < len as f64 && (s0 as usize) < len {
+            let cell = s0.floor() as usize;
+            let s1 = cell as f64 + 1.0;
+            self.lay(
+                s0 + shift,
+                s1 + shift,
+                self.passive[cell],
+                None,
+                e,
+                &mut None,
+            );
+            s0 = s1;
+        }
+    }
+
+    /// Lays the piece [d0, d1) (cell units from the tip) with value v over the energy cells,
+    /// adding its energy to `e` and, with `src` = (history entry, active cell) and `grad`, its
+    /// gradient.
+    fn lay(
+        &self,
+        d0: f64,
+        d1: f64,
+        v: [f64; 3],
+        src: Option<(usize, usize)>,
+        e: &mut f64,
+        grad: &mut Option<&mut [Vec<f64>]>,
+    ) {
+        let pr = self.profile;
+        let len = pr.cells.len().min(self.passive.len());
+        let mut a = d0;
+        while a < d1 && (a as usize) < len {
+            let n = a.floor() as usize;
+            let b = d1.min(n as f64 + 1.0);
+            let w = b - a;
+            let c = [pr.bend_coef[n], pr.bend_coef[n], pr.twist_coef];
+            *e += w * (c[0] * v[0] * v[0] + c[1] * v[1] * v[1] + c[2] * v[2] * v[2]);
+            if let (Some((i, cell)), Some(g)) = (src, grad.as_deref_mut()) {
+                for j in 0..3 {
+                    g[i][3 * cell + j] += 2.0 * w * c[j] * v[j];
+                }
+            }
+            a = b;
+        }
+    }
+
+    /// [`EnergyModel::energy_stacked`], with the energy of s_p read from `passive` (made by
+    /// [`EnergyModel::passive_table`] from this model) where the shift lies within it.
+    pub fn energy_stacked_with(
+        &self,
+        s_a_hist: &[&[f64]],
+        inserted_m: &[f64],
         mut grad: Option<&mut [Vec<f64>]>,
+        passive: Option<&PassiveTable>,
     ) -> f64 {
         let pr = self.profile;
         let na = pr.n_active;
@@ -403,28 +489,6 @@ impl EnergyModel<'_> {
                 }
             }
         }
-        // Lays the piece [d0, d1) (cell units from the tip) with value v over the energy cells.
-        let lay = |d0: f64,
-                   d1: f64,
-                   v: [f64; 3],
-                   src: Option<(usize, usize)>,
-                   e: &mut f64,
-                   grad: &mut Option<&mut [Vec<f64>]>| {
-            let mut a = d0;
-            while a < d1 && (a as usize) < len {
-                let n = a.floor() as usize;
-                let b = d1.min(n as f64 + 1.0);
-                let w = b - a;
-                let c = coef(n);
-                *e += w * (c[0] * v[0] * v[0] + c[1] * v[1] * v[1] + c[2] * v[2] * v[2]);
-                if let (Some((i, cell)), Some(g)) = (src, grad.as_deref_mut()) {
-                    for j in 0..3 {
-                        g[i][3 * cell + j] += 2.0 * w * c[j] * v[j];
-                    }
-                }
-                a = b;
-            }
-        };
         // s_f: the bands, the most recent next to the active part.
         let mut pos = na as f64;
         for i in (0..inserted_m.len().min(s_a_hist.len())).rev() {
@@ -448,7 +512,7 @@ impl EnergyModel<'_> {
                     (cell as f64 + 1.0).min(na as f64)
                 };
                 let s1 = if s1 <= s0 { na as f64 } else { s1 };
-                lay(
+                self.lay(
                     pos + (s0 - start),
                     pos + (s1 - start),
                     active(s_a_hist[i], cell),
@@ -462,22 +526,23 @@ impl EnergyModel<'_> {
         }
         // s_p: the Kalman estimate, shifted by the total insertion.
         let shift = pos - na as f64;
-        let mut s0 = na as f64;
-        while s0 + shift < len as f64 && (s0 as usize) < len {
-            let cell = s0.floor() as usize;
-            let s1 = cell as f64 + 1.0;
-            lay(
-                s0 + shift,
-                s1 + shift,
-                self.passive[cell],
-                None,
-                &mut e,
-                &mut grad,
-            );
-            s0 = s1;
+        let m = shift.floor();
+        match passive {
+            Some(t) if m >= 0.0 && (m as usize) + 1 < t.energy_j.len() => {
+                let (lo, hi) = (t.energy_j[m as usize], t.energy_j[m as usize + 1]);
+                e += lo + (shift - m) * (hi - lo);
+            }
+            _ => self.add_passive_energy(shift, &mut e),
         }
         e
     }
+}
+
+/// The energy of the passive profile s_p at whole shifts (see [`EnergyModel::passive_table`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PassiveTable {
+    /// E_p at shifts of 0, 1, 2, ... cells, in J.
+    pub energy_j: Vec<f64>,
 }
 
 /// Everything the shape side of the controller keeps between steps (plain data).
@@ -721,6 +786,143 @@ mod tests {
                 + p[6] * p[6]
                 + 0.5 * p[7] * p[7]);
         assert!((e - want).abs() < 1e-12, "{e} vs {want}");
+    }
+
+    #[test]
+    fn the_passive_table_gives_the_stacked_energy_at_any_shift() {
+        // A profile whose coefficients change from cell to cell (so a shift moves energy
+        // between coefficients): with the table, E and its gradient equal the direct pass, at
+        // fractional and whole shifts, and past the table's reach (the direct pass again).
+        let n = 40;
+        let coef: Vec<f64> = (0..n)
+            .map(|i| 1e-4 * (1.0 + (i as f64 * 0.7).sin().abs()))
+            .collect();
+        let prof = ShapeProfile {
+            ds_m: 0.002,
+            n_active: 6,
+            cells: (0..n)
+                .map(|i| [(i as f64 * 0.3).cos(), (i as f64 * 0.2).sin(), 0.1])
+                .collect(),
+            bend_coef: coef,
+            twist_coef: 3e-5,
+        };
+        let passive: Vec<[f64; 3]> = prof
+            .cells
+            .iter()
+            .map(|c| [c[0] + 0.2, c[1], c[2]])
+            .collect();
+        let m = EnergyModel {
+            profile: &prof,
+            passive: &passive,
+        };
+        let table = m.passive_table(5);
+        let hist: Vec<Vec<f64>> = (0..4)
+            .map(|k| (0..18).map(|i| ((i + k) as f64 * 0.37).sin()).collect())
+            .collect();
+        let refs: Vec<&[f64]> = hist.iter().map(|v| v.as_slice()).collect();
+        for bands in [
+            vec![0.0, 0.0, 0.0],
+            vec![0.0013, 0.0007, 0.0021],
+            vec![0.002, 0.004, 0.002],
+            vec![0.0031, 0.0, 0.00005],
+            vec![0.004, 0.003, 0.005],
+        ] {
+            let mut g0 = vec![vec![0.0; 18]; 4];
+            let mut g1 = g0.clone();
+            let e0 = m.energy_stacked(&refs, &bands, Some(&mut g0[..]));
+            let e1 = m.energy_stacked_with(&refs, &bands, Some(&mut g1[..]), Some(&table));
+            assert!(
+                (e0 - e1).abs() <= 1e-12 * e0.abs(),
+                "{bands:?}: {e0} vs {e1}"
+            );
+            assert_eq!(g0, g1, "the gradient does not depend on the passive part");
+        }
+    }
+
+    #[test]
+    fn the_passive_energy_is_the_tables_at_whole_shifts_and_exactly_linear_between() {
+        // A profile of the controller's size (500 cells of 2 mm, 60 active), coefficients and
+        // passive values that change from cell to cell. Reference, written out independently of
+        // `lay`: at shift k + f, passive cell c (c >= n_active) covers grid cell c + k by 1 - f
+        // and c + k + 1 by f, and what falls beyond the profile is dropped. The direct pass
+        // (`energy_stacked`) and the table (`energy_stacked_with`) must both give it, at whole
+        // shifts and between, up to the profile's end and past it.
+        let (n, na) = (500usize, 60usize);
+        let prof = ShapeProfile {
+            ds_m: 0.002,
+            n_active: na,
+            cells: vec![[0.0; 3]; n],
+            bend_coef: (0..n)
+                .map(|i| 1e-4 * (1.0 + 0.5 * (i as f64 * 0.13).sin()))
+                .collect(),
+            twist_coef: 3e-5,
+        };
+        let passive: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                let x = i as f64;
+                [
+                    (x * 0.05).cos() * 3.0,
+                    (x * 0.021).sin() * 2.0,
+                    0.3 + 0.1 * (x * 0.4).cos(),
+                ]
+            })
+            .collect();
+        let m = EnergyModel {
+            profile: &prof,
+            passive: &passive,
+        };
+        let reference = |shift: f64| -> f64 {
+            let k = shift.floor() as usize;
+            let f = shift - k as f64;
+            let mut e = 0.0;
+            for (c, v) in passive.iter().enumerate().skip(na) {
+                for (g, w) in [(c + k, 1.0 - f), (c + k + 1, f)] {
+                    if g < n {
+                        let cf = [prof.bend_coef[g], prof.bend_coef[g], prof.twist_coef];
+                        e += w * (cf[0] * v[0] * v[0] + cf[1] * v[1] * v[1] + cf[2] * v[2] * v[2]);
+                    }
+                }
+            }
+            e
+        };
+        let max_shift = n - na + 3;
+        let table = m.passive_table(max_shift);
+        let e0 = reference(0.0);
+        assert!(e0 > 0.0);
+        // The active part and the bands carry zeros: only s_p has energy.
+        let hist = [vec![0.0; 3 * na]];
+        let refs: Vec<&[f64]> = hist.iter().map(|v| v.as_slice()).collect();
+        let mut worst: f64 = 0.0;
+        for k in 0..max_shift {
+            // The table's entry at a whole shift is the reference there.
+            let want = reference(k as f64);
+            assert!(
+                (table.energy_j[k] - want).abs() <= 1e-12 * e0,
+                "shift {k}: table {} vs {want}",
+                table.energy_j[k]
+            );
+            for f in [0.0, 1e-9, 0.03125, 0.25, 0.5, 0.618, 0.999, 1.0 - 1e-9] {
+                let band = [(k as f64 + f) * prof.ds_m];
+                let shift = band[0] / prof.ds_m;
+                let want = reference(shift);
+                let direct = m.energy_stacked(&refs, &band, None);
+                let tabled = m.energy_stacked_with(&refs, &band, None, Some(&table));
+                // The straight line between the table's two whole shifts.
+                let lo = shift.floor() as usize;
+                let line = if lo + 1 < table.energy_j.len() {
+                    let t = shift - lo as f64;
+                    table.energy_j[lo] + t * (table.energy_j[lo + 1] - table.energy_j[lo])
+                } else {
+                    want
+                };
+                for (what, v) in [("direct", direct), ("table", tabled), ("line", line)] {
+                    let d = (v - want).abs() / e0;
+                    worst = worst.max(d);
+                    assert!(d <= 1e-12, "shift {shift}: {what} {v} vs {want}");
+                }
+            }
+        }
+        eprintln!("largest difference from the reference, relative to E(0): {worst:.1e}");
     }
 
     #[test]
