@@ -790,12 +790,14 @@ mod tests {
     /// plant's time resolution), not until the next command.
     #[test]
     fn a_command_latency_takes_effect_at_its_due_time() {
-        let mut cfg = FaultsConfig::default();
-        cfg.command_latency = CommandLatency {
-            start_s: 0.0,
-            duration_s: 100.0,
-            rate_per_s: 0.0,
-            latency_s: 0.010,
+        let cfg = FaultsConfig {
+            command_latency: CommandLatency {
+                start_s: 0.0,
+                duration_s: 100.0,
+                rate_per_s: 0.0,
+                latency_s: 0.010,
+            },
+            ..Default::default()
         };
         let mut p = FaultyPlant::new(
             crate::runner::tests::MockPlant::at_rest(),
