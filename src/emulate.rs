@@ -373,26 +373,10 @@ pub fn robot_config_for(s: &Scenario, a: &Addresses) -> Scenario {
     r
 }
 
-/// The tables of a scenario the robot reads, in file order (the others are the twin's).
-const ROBOT_TABLES: &[&str] = &[
-    "name",
-    "seed",
-    "goal",
-    "safety",
-    "endoscope",
-    "wheels",
-    "camera",
-    "motors",
-    "controller",
-    "shape_sensing",
-    "depth",
-    "hardware",
-];
-
 /// `r` as robot.toml text: the tables the robot reads.
 pub fn robot_toml_text(r: &Scenario) -> Result<String> {
     let mut table = toml::Table::try_from(r).context("writing robot.toml")?;
-    table.retain(|k, _| ROBOT_TABLES.contains(&k));
+    table.retain(|k, _| crate::robot_config::ROBOT_TABLES.contains(&k));
     toml::to_string(&table).context("writing robot.toml")
 }
 

@@ -931,6 +931,13 @@ fn robot(args: RobotArgs) -> Result<ExitCode> {
         json,
     } = args;
     let mut cfg = endotwin::robot_config::RobotConfig::load(&config)?;
+    if !cfg.ignored_tables.is_empty() {
+        eprintln!(
+            "note: {}: the robot does not read [{}] (the twin's tables)",
+            config.display(),
+            cfg.ignored_tables.join("], [")
+        );
+    }
     if let Some(g) = insertion_goal {
         anyhow::ensure!(
             g.is_finite() && g > 0.0,

@@ -26,7 +26,26 @@ pub struct RobotConfig {
     pub intrinsics: CameraIntrinsics,
     /// The scope's elastic model, from `[endoscope]` ([`Scenario::elastic_model`]).
     pub endoscope: ElasticModel,
+    /// The twin's tables the file holds, which the robot does not read (`endotwin robot`
+    /// names them).
+    pub ignored_tables: Vec<String>,
 }
+
+/// The tables of a scenario the robot reads, in file order (the others are the twin's).
+pub const ROBOT_TABLES: &[&str] = &[
+    "name",
+    "seed",
+    "goal",
+    "safety",
+    "endoscope",
+    "wheels",
+    "camera",
+    "motors",
+    "controller",
+    "shape_sensing",
+    "depth",
+    "hardware",
+];
 
 impl RobotConfig {
     /// Parses and checks robot.toml text; `file` names it in errors.
@@ -76,11 +95,21 @@ impl RobotConfig {
                 .map_err(|e| err("camera", e.to_string()))?,
         };
         let endoscope = scenario.elastic_model();
+        let ignored_tables = text
+            .parse::<toml::Table>()
+            .map(|t| {
+                t.keys()
+                    .filter(|k| !ROBOT_TABLES.contains(&k.as_str()))
+                    .cloned()
+                    .collect()
+            })
+            .unwrap_or_default();
         Ok(Self {
             scenario,
             hardware,
             intrinsics,
             endoscope,
+            ignored_tables,
         })
     }
 
@@ -129,6 +158,11 @@ mod tests {
         assert_eq!(c.period_ns(), 33_333_333);
         assert_eq!(c.endoscope.sensed_length_m, 1.0);
         assert_eq!(c.scenario.goal.insertion_m, Some(0.5));
+        assert!(c.ignored_tables.is_empty(), "{:?}", c.ignored_tables);
+        let with_twin = format!("{EXAMPLE}\n[physics]\n\n[faults]\n");
+        let mut ignored = parse(&with_twin).unwrap().ignored_tables;
+        ignored.sort();
+        assert_eq!(ignored, ["faults", "physics"]);
         // The same file is a scenario `endotwin run` accepts (it ignores [hardware]).
         let s = Scenario::from_toml(EXAMPLE, Path::new("r.toml")).unwrap();
         assert_eq!(s.controller, c.scenario.controller);
