@@ -19,7 +19,6 @@ use crate::metrics::{
     LoopMetrics, FTL_STEP_M, LOOP_EFFICIENCY_WINDOW_M as FTL_WINDOW_M, LOW_EFFICIENCY,
 };
 use crate::scenario::Scenario;
-use crate::twin_run::elastic_model;
 
 /// Shaft insertion over which a low efficiency makes a loop, m (issue 17: 100 mm).
 pub const LOOP_MIN_INSERTION_M: f64 = 0.10;
@@ -160,7 +159,7 @@ pub fn run_one(
         endotwin_sim::twin::Twin::new(&s.twin, s.seed, base_dir).context("building the twin")?;
     let mut sensor = FbgShapeSensor::new(
         twin.fbg_calibration().clone(),
-        elastic_model(s),
+        s.elastic_model(),
         s.shape_sensing.clone(),
     )
     .context("building the FBG shape sensor")?;

@@ -363,7 +363,7 @@ impl TwinEnv {
             .goal
             .progress_m
             .unwrap_or_else(|| twin.phantom().goal_s_m());
-        let model = twin_run::elastic_model(&s);
+        let model = s.elastic_model();
         let sensor = FbgShapeSensor::new(
             twin.fbg_calibration().clone(),
             model,
@@ -667,7 +667,7 @@ impl NavigatorPolicy {
                 )
             }
         };
-        let model = twin_run::elastic_model(&s);
+        let model = s.elastic_model();
         let sensor = FbgShapeSensor::new(
             ep.twin.fbg_calibration().clone(),
             model.clone(),

@@ -11,7 +11,6 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::fbg::FbgShapeSensor;
-use endotwin_controller::shape::ElasticModel;
 use endotwin_controller::{DepthError, DepthEstimator, DepthMap, GivenDepth, Method, Navigator};
 use endotwin_hal::{CameraFrame, Stamp};
 use endotwin_sim::twin::Twin;
@@ -112,11 +111,6 @@ pub fn apply_overrides(s: &mut Scenario, o: &RunOptions) {
     }
 }
 
-/// The endoscope's elastic model as the controller knows it ([`Scenario::elastic_model`]).
-pub fn elastic_model(s: &Scenario) -> ElasticModel {
-    s.elastic_model()
-}
-
 /// Builds the twin and a navigator bound to it (depth source, FBG shape sensor).
 pub fn build(s: &Scenario, base_dir: &Path) -> Result<(Twin, Navigator)> {
     build_with(s, base_dir, |d| d)
@@ -144,7 +138,7 @@ pub fn build_with(
         }
     };
     let depth = wrap(depth);
-    let model = elastic_model(s);
+    let model = s.elastic_model();
     let sensor = FbgShapeSensor::new(
         twin.fbg_calibration().clone(),
         model.clone(),

@@ -23,7 +23,6 @@ use self::compare::{
 };
 
 use crate::scenario::Scenario;
-use crate::twin_run::elastic_model;
 
 /// The whole FBG validation.
 #[derive(Debug, Clone, Serialize)]
@@ -105,7 +104,7 @@ pub fn run(scenario: &Scenario) -> Result<FbgReport> {
         body.step(cmd);
         t_ns += dt_ns;
     }
-    let model = elastic_model(scenario);
+    let model = scenario.elastic_model();
     // The first second is left out: the rod settles from its straight initial pose into the
     // phantom under gravity (an undamped transient the filters need time to follow).
     let warmup_frames = (scenario.twin.fbg.rate_hz * 1.0).round() as usize;
