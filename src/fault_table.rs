@@ -35,7 +35,9 @@ impl Default for TableConfig {
     fn default() -> Self {
         Self {
             advance_m: 0.10,
-            onset_s: 6.0,
+            // After the exploration (which holds the insertion until about 10.3 s on the
+            // paper's tasks), so that every axis is commanded when its fault starts.
+            onset_s: 12.0,
             duration_s: 3.0,
             time_limit_s: 60.0,
         }

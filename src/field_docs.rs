@@ -168,6 +168,7 @@ field_docs! {
     "controller.mpc.energy_scale_j" => "MPC: E_s, energy change per step (J) costing as much as 1 mm of image error.",
     "controller.mpc.effort_weight" => "MPC: regulariser on the deflection effort, mm^2.",
     "controller.mpc.smooth_weight" => "MPC: regulariser on speed changes between stages, mm^2.",
+    "controller.mpc.servo_time_constant_s" => "MPC: the servo's closed-loop time constant, s; rescales effort_weight and smooth_weight to the learned Jacobian every step (unset: the weights as given).",
     "controller.mpc.sqp_iters" => "MPC: most QPs per step (sequential linearisation).",
     "controller.mpc.sqp_tol" => "MPC: QP sequence stops below this change of normalised speed.",
     "controller.mpc.solver_max_iter" => "MPC: clarabel iteration limit per QP.",

@@ -1,7 +1,9 @@
 //! Every fault class of `[faults]` in a short CI run: `endotwin faults`' own rows
-//! (`fault_table::run`) on Task 3 with a 30 mm goal, one episode of 2.5 s at t = 1 s. Each run
-//! must complete or stop safely, with no command beyond a limit and none non-finite, and each
-//! fault that the supervisor is built to see must be seen during its episode.
+//! (`fault_table::run`) on Task 3 with a 50 mm goal, one episode of 2.5 s at t = 11 s, once the
+//! controller has identified its image Jacobian (exploration holds the insertion until about
+//! 10.3 s, so an insertion stall before then is neither commanded nor visible). Each run must
+//! complete or stop safely, with no command beyond a limit and none non-finite, and each fault
+//! that the supervisor is built to see must be seen during its episode.
 
 use std::path::Path;
 
@@ -18,10 +20,10 @@ fn every_fault_class_is_survived_and_the_detectable_ones_are_detected() {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let base = Scenario::load(&dir.join("task3.toml")).expect("task3 loads");
     let t = TableConfig {
-        advance_m: 0.03,
-        onset_s: 1.0,
+        advance_m: 0.05,
+        onset_s: 11.0,
         duration_s: 2.5,
-        time_limit_s: 20.0,
+        time_limit_s: 30.0,
     };
     let rows = run(&base, dir, &t, |r| {
         eprintln!(

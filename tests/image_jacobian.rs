@@ -18,9 +18,9 @@
 //! 4. Ĵ(q0) from the controller at that state, converted to px/rad (J_c = (W/2) J_n / qdot_max,
 //!    see `adaptive.rs`), is compared with the finite-difference Jacobian over the q1, q2
 //!    columns: ||Ĵ - J_fd||_F / ||J_fd||_F. The issue's goal is 20 %, which the code meets at
-//!    one seed in six (below), so it is reported, not asserted. The test bounds each seed's
-//!    worst state by [`PER_SEED_LIMIT`] and the mean over the seeds of each seed's mean over
-//!    its states by [`MEAN_LIMIT`], both from the spread over six seeds, and requires the wrong
+//!    every state of six seeds (below) and which is reported per seed. The test bounds each
+//!    seed's worst state by [`PER_SEED_LIMIT`] and the mean over the seeds of each seed's mean
+//!    over its states by [`MEAN_LIMIT`], both from the spread over six seeds, and requires the wrong
 //!    Jacobians (zero, negated, columns swapped) to be outside 20 % at every state. The q3
 //!    column is measured (at the scenario's seed only) and reported.
 //!
@@ -67,15 +67,16 @@
 //!   0.175, 0.186, 0.212, 0.238 (0.215 ± 0.029; 0.218 over seeds 1-3, the test's figure against
 //!   [`MEAN_LIMIT`]; its largest worst state 0.332 against [`PER_SEED_LIMIT`]). The mean is
 //!   that of the code before it; seed 1's worst (0.191 -> 0.321) is one draw of the spread.
+//! * With the MPC's damping rescaled to the learned Jacobian (`servo_time_constant_s`, the
+//!   scenarios' default with the repair since December 2026; the servo no longer chatters, so
+//!   its motions stop undoing what exploration learned): worst state per seed 0.196, 0.182,
+//!   0.181, 0.199, 0.186, 0.192 (seeds 1-6; 0.189 ± 0.008), mean over a seed's states 0.144,
+//!   0.123, 0.139, 0.148, 0.144, 0.129 (0.138 ± 0.010). The 20 % goal holds at every state of
+//!   all six seeds, the worst with little margin: the states just after exploration, where Ĵ
+//!   is still the exploration's average (0.18-0.20); later states are at 0.07-0.15.
 //! * What is left is mostly that J_fd varies by 30 % over the servo's range of q while Ĵ is
 //!   nearly flat (the networks learned where the dither took them), and small positive
 //!   off-diagonals.
-//! * Opt-in: the scenarios keep the paper's gradient law at 30 and the sigma rule, which this
-//!   test sets explicitly (`scenario()`). With the repair the closed loop got worse on shortened
-//!   Tasks 1-2 (exploration adds ~9 s and ~550 mm of tip path, and the visual MPC chatters: its
-//!   damping rho_u, rho_d was chosen against the old, ten-times-too-small Ĵ and is now ~100 x
-//!   weaker relative to the image term; docs/measurements.md). Making it the default needs the
-//!   MPC damping re-derived for the identified Ĵ and Table I re-run.
 //! * The q3 column is small and branch-dependent in the twin (J_fd from -27 to -546 px/m,
 //!   under 1 px per mm of insertion); it is reported, not compared.
 
@@ -94,20 +95,19 @@ use nalgebra::Matrix2;
 const RUN_S: f64 = 20.0;
 /// States are taken only this long after the last exploration step (adaptation has had time).
 const ADAPTED_AFTER_S: f64 = 2.0;
-/// The issue's goal on ||Ĵ - J_fd||_F / ||J_fd||_F. Reported per seed; not asserted, because
-/// the code before it met it at one seed in six (module doc). Wrong Jacobians (zero, negated,
-/// columns swapped) must still be outside it at every state.
+/// The issue's goal on ||Ĵ - J_fd||_F / ||J_fd||_F, reported per seed. Wrong Jacobians (zero,
+/// negated, columns swapped) must be outside it at every state.
 const TOLERANCE: f64 = 0.20;
-/// The bound on each seed's worst state: without the MPC's passive-energy table the worst
-/// state per seed was 0.268 ± 0.040 over six seeds (0.191-0.299, module doc); this is that
-/// mean plus three standard deviations. The repair's "before" (0.86-0.89) and the wrong
-/// Jacobians (1 and more) are far outside it.
-const PER_SEED_LIMIT: f64 = 0.40;
+/// The bound on each seed's worst state: the worst state per seed is 0.189 ± 0.008 over six
+/// seeds (module doc); this is that mean plus three standard deviations, rounded up (the goal
+/// plus a tenth: a worst state is one draw of a chaotic servo's path). The paper's gradient
+/// law with the sigma rule (0.86-0.89) and the wrong Jacobians (1 and more) are far outside.
+const PER_SEED_LIMIT: f64 = 0.22;
 /// The bound on the mean over the seeds of each seed's mean relative error over its states
-/// (the accuracy figure; a worst state is one draw of a noisy quantity): without the table the
-/// per-seed mean was 0.216 ± 0.026 over six seeds; this is that mean plus three standard
-/// deviations of a mean of three.
-const MEAN_LIMIT: f64 = 0.26;
+/// (the accuracy figure): the per-seed mean is 0.138 ± 0.010 over six seeds; this is that mean
+/// plus three standard deviations of a mean of three, rounded up. It holds the goal on average
+/// with room to spare; the repair with the fixed mm^2 damping had 0.215 ± 0.029.
+const MEAN_LIMIT: f64 = 0.16;
 /// Seeds measured beside the scenario's own (the next ones).
 const EXTRA_SEEDS: u64 = 2;
 /// Half-step of the deflection differences, rad of motor angle. The tendon drive bends the
@@ -143,15 +143,21 @@ fn scenario() -> (Scenario, &'static Path) {
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
     s.depth.source = endotwin::scenario::DepthSource::Oracle;
     s.goal.time_limit_s = RUN_S;
-    // The identification repair of issue 19, which the scenarios do not use yet (the MPCs'
-    // damping was set against the old estimate; docs/paper-map.md): the normalised law at
-    // Gamma_W^-1 = 600 while exploring, exploration until the pattern-averaged estimate has
-    // converged, 30 once the servo runs and for the shape predictor (controller/src/params.rs).
-    s.controller.adapt_law = endotwin_controller::AdaptLaw::Normalised;
-    s.controller.explore_stop = endotwin_controller::ExploreStop::Converged;
-    s.controller.gamma_w_inv = 600.0;
-    s.controller.gamma_w_inv_servo = Some(30.0);
-    s.controller.shape_gamma_inv = Some(30.0);
+    // The identification the scenarios run (issue 19's repair, their default since the MPCs'
+    // damping follows the learned Jacobian): the normalised law at Gamma_W^-1 = 600 while
+    // exploring, exploration until the pattern-averaged estimate has converged, 30 once the
+    // servo runs and for the shape predictor (controller/src/params.rs). Checked, not set, so
+    // that this test measures what the scenarios do.
+    let c = &s.controller;
+    assert!(
+        c.adapt_law == endotwin_controller::AdaptLaw::Normalised
+            && c.explore_stop == endotwin_controller::ExploreStop::Converged
+            && c.gamma_w_inv == 600.0
+            && c.gamma_w_inv_servo == Some(30.0)
+            && c.shape_gamma_inv == Some(30.0)
+            && c.mpc.servo_time_constant_s.is_some(),
+        "scenarios/task1.toml's identification changed: update this test"
+    );
     (s, dir)
 }
 

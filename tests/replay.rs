@@ -19,7 +19,9 @@ fn scenario(method: endotwin_controller::Method) -> (Scenario, &'static Path) {
     // oracle's is the renderer's truth, handed to the navigator beside the frame).
     s.depth.source = DepthSource::Shading;
     s.controller.method = method;
-    s.goal.time_limit_s = 3.0;
+    // Past the exploration (about 10.3 s, the same for both methods and without insertion),
+    // so that the log holds MPC steps in which the methods differ.
+    s.goal.time_limit_s = 12.0;
     (s, dir)
 }
 

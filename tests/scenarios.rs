@@ -30,14 +30,19 @@ fn check(task: u32, method: Method) {
     let label = format!("task{task} {}", method.name());
     assert!(m.success, "{label}: {} ({m:?})", m.reason);
     assert_eq!(m.depth_source, "oracle");
-    // 0.10 m at the policy's 10 mm/s takes 10 s; allow exploration and slow-downs.
+    // 0.10 m at the 10 mm/s cap takes 10 s, after about 10.3 s of exploration (no insertion
+    // meanwhile, until the identified Jacobian has converged); allow slow-downs.
     assert!(
-        m.t_in_s > 8.0 && m.t_in_s < 40.0,
+        m.t_in_s > 13.0 && m.t_in_s < 40.0,
         "{label}: T_in {} s",
         m.t_in_s
     );
+    // The tip path: the exploration's dither sweeps the tip over about 0.45-0.55 m, the servo
+    // over 0.2-0.3 m (0.72-0.82 m in all). A servo that chatters doubles it (the MPC with a
+    // damping fixed in mm^2 against the identified Jacobian: 1.66-1.94 m for the visual MPC on
+    // Tasks 1-2, docs/measurements.md).
     assert!(
-        m.l_et_mm > 90.0 && m.l_et_mm < 600.0,
+        m.l_et_mm > 90.0 && m.l_et_mm < 1000.0,
         "{label}: L_et {} mm",
         m.l_et_mm
     );

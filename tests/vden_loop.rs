@@ -32,7 +32,8 @@ fn task1_navigates_on_vden_depth_to_a_shortened_goal() {
     let m = r.metrics;
     assert_eq!(m.depth_source, "vden");
     assert!(m.success, "navigation on VDEN depth: {} ({m:?})", m.reason);
-    assert!(m.t_in_s > 4.0 && m.t_in_s < 20.0, "T_in {} s", m.t_in_s);
+    // About 10.3 s of exploration (no insertion), then 0.10 m at the 10 mm/s cap.
+    assert!(m.t_in_s > 13.0 && m.t_in_s < 30.0, "T_in {} s", m.t_in_s);
     assert!(
         m.e_norm.mean < 0.2,
         "mean normalised image error {}",

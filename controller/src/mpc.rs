@@ -77,6 +77,12 @@ pub struct MpcParams {
     pub effort_weight: f64,
     /// rho_d, weight of the speed change between stages, in mm^2 (regulariser only).
     pub smooth_weight: f64,
+    /// tau, the servo's closed-loop time constant in s, or `None`. When set, rho_u and rho_d
+    /// keep the ratio of `effort_weight` to `smooth_weight` and are rescaled at every solve to
+    /// the current image Jacobian, so that the MPC, applied to its own model of one image mode,
+    /// brings the image error to 1/e in tau ([`damping_weights`]). A damping fixed in mm^2 sets
+    /// a loop gain proportional to the learned Jacobian's size; this one does not.
+    pub servo_time_constant_s: Option<f64>,
     /// Most QPs per step.
     pub sqp_iters: usize,
     /// Stop the QP sequence when the largest change of u is below this.
@@ -100,6 +106,7 @@ impl Default for MpcParams {
             progress_weight_mm2: 1.0,
             effort_weight: 1e-6,
             smooth_weight: 1e-6,
+            servo_time_constant_s: None,
             sqp_iters: 1,
             sqp_tol: 1e-3,
             solver_max_iter: 60,
@@ -330,6 +337,8 @@ pub fn solve(
 pub struct MpcWorkspace {
     reuse: bool,
     cached: Option<CachedSolver>,
+    /// The last [`damping_multiplier`] and the inputs it was computed for.
+    damping: Option<(DampingKey, f64)>,
     /// Solvers built so far.
     pub builds: u64,
     /// QPs solved on a reused solver.
@@ -352,6 +361,7 @@ impl Default for MpcWorkspace {
         Self {
             reuse: true,
             cached: None,
+            damping: None,
             builds: 0,
             reuses: 0,
         }
@@ -437,6 +447,20 @@ pub fn solve_with(
             sanitize(w)
         })
         .collect();
+    let damped;
+    let params = match params.servo_time_constant_s {
+        Some(_) => {
+            let j = p.image.jacobian([p.q[0], p.q[1]]);
+            let (effort_weight, smooth_weight) = damping_weights(ws, params, p.dt_s, &j)?;
+            damped = MpcParams {
+                effort_weight,
+                smooth_weight,
+                ..params.clone()
+            };
+            &damped
+        }
+        None => params,
+    };
     let shape = p.shape.filter(|_| params.lambda_scale > 0.0);
     let pp = MpcProblem { shape, ..*p };
     let mut iterations = 0u32;
@@ -484,6 +508,173 @@ pub fn solve_with(
         qps,
         iterations,
     })
+}
+
+/// The inputs [`damping_multiplier`] depends on (the key of its cache in [`MpcWorkspace`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DampingKey {
+    tau_s: f64,
+    dt_s: f64,
+    horizon: usize,
+    eta_scale: f64,
+    effort: f64,
+    smooth: f64,
+}
+
+/// The smallest weights rho_u, rho_d can take under `servo_time_constant_s`: regularisation,
+/// so the QP stays strictly convex while the learned Jacobian is still zero.
+const DAMPING_FLOOR_MM2: f64 = 1e-6;
+
+/// rho_u and rho_d (mm^2) for `params.servo_time_constant_s` at the learned Jacobian `jn`
+/// (normalised units, [`ImageJacobianNet::jacobian`]).
+///
+/// One image mode of the MPC is the scalar problem e(k+1) = e(k) + b u_k with b = sigma dt,
+/// sigma the root mean square of the singular values of the deflection block (||J'||_F /
+/// sqrt 2). Its cost sum eta_k h^2 e(k+1)^2 + rho_u u_k^2 + rho_d (u_k - u_{k-1})^2 is, in
+/// v = b u, h^2 times the same problem with b = 1 and weights rho / (h^2 b^2): its closed loop
+/// depends on rho / (h^2 sigma^2 dt^2) alone. So rho = x h^2 sigma^2 dt^2 (rho_u, rho_d) with
+/// x from [`damping_multiplier`], floored at regularisation level.
+pub fn damping_weights(
+    ws: &mut MpcWorkspace,
+    params: &MpcParams,
+    dt_s: f64,
+    jn: &Matrix2x3<f64>,
+) -> Result<(f64, f64), MpcError> {
+    let Some(tau_s) = params.servo_time_constant_s else {
+        return Ok((params.effort_weight, params.smooth_weight));
+    };
+    let key = DampingKey {
+        tau_s,
+        dt_s,
+        horizon: params.horizon,
+        eta_scale: params.eta_scale,
+        effort: params.effort_weight,
+        smooth: params.smooth_weight,
+    };
+    let x = match ws.damping {
+        Some((k, x)) if k == key => x,
+        _ => {
+            let x = damping_multiplier(
+                tau_s,
+                dt_s,
+                params.horizon,
+                params.eta_scale,
+                params.effort_weight,
+                params.smooth_weight,
+            )
+            .ok_or_else(|| {
+                MpcError::Input(format!(
+                    "servo_time_constant_s = {tau_s} s cannot be met with dt = {dt_s} s and \
+                     effort_weight = {}, smooth_weight = {} (tau must be positive and finite, \
+                     and the weights nonnegative and not both zero)",
+                    params.effort_weight, params.smooth_weight
+                ))
+            })?;
+            ws.damping = Some((key, x));
+            x
+        }
+    };
+    let defl = jn.fixed_columns::<2>(0);
+    let sigma2 = defl.norm_squared() / 2.0;
+    let h2 = params.image_half_width_mm * params.image_half_width_mm;
+    let m = x * h2 * sigma2 * dt_s * dt_s;
+    Ok((
+        (m * params.effort_weight).max(DAMPING_FLOOR_MM2),
+        (m * params.smooth_weight).max(DAMPING_FLOOR_MM2),
+    ))
+}
+
+/// The time constant (s) of one image mode's closed loop under the MPC with weights
+/// (x rho_u, x rho_d) and b = h = 1 (see [`damping_weights`]): the MPC applied to its own
+/// model, e' = e + v_0 with v_0 = -k_e e + k_u v_prev from the unconstrained optimum over the
+/// Phi + 1 stages; tau = -dt / ln |lambda|_max of that two-state loop.
+pub fn servo_time_constant(
+    x: f64,
+    dt_s: f64,
+    horizon: usize,
+    eta_scale: f64,
+    effort: f64,
+    smooth: f64,
+) -> f64 {
+    let n = horizon + 1;
+    let (ru, rd) = (x * effort, x * smooth);
+    let mut hm = DMatrix::<f64>::zeros(n, n);
+    let mut ge = nalgebra::DVector::<f64>::zeros(n);
+    // e(k+1) = e0 + sum_{j<=k} v_j: d e(k+1) / d v_j = 1 for j <= k.
+    for k in 0..n {
+        let w = eta_scale / 2f64.powi(k as i32);
+        for i in 0..=k {
+            ge[i] += 2.0 * w;
+            for j in 0..=k {
+                hm[(i, j)] += 2.0 * w;
+            }
+        }
+    }
+    for k in 0..n {
+        hm[(k, k)] += 2.0 * ru + 2.0 * rd * if k + 1 < n { 2.0 } else { 1.0 };
+        if k > 0 {
+            hm[(k, k - 1)] -= 2.0 * rd;
+            hm[(k - 1, k)] -= 2.0 * rd;
+        }
+    }
+    let mut gu = nalgebra::DVector::<f64>::zeros(n);
+    gu[0] = -2.0 * rd;
+    let Some(ch) = hm.cholesky() else {
+        return f64::NAN;
+    };
+    let k_e = ch.solve(&ge)[0];
+    let k_u = -ch.solve(&gu)[0];
+    // The loop on (e, v_prev): [[1 - k_e, k_u], [-k_e, k_u]].
+    let tr = 1.0 - k_e + k_u;
+    let det = (1.0 - k_e) * k_u + k_e * k_u;
+    let disc = tr * tr - 4.0 * det;
+    let r = if disc >= 0.0 {
+        ((tr.abs() + disc.sqrt()) / 2.0).abs()
+    } else {
+        det.abs().sqrt()
+    };
+    if r <= 0.0 {
+        0.0
+    } else if r >= 1.0 {
+        f64::INFINITY
+    } else {
+        -dt_s / r.ln()
+    }
+}
+
+/// x such that [`servo_time_constant`] is `tau_s` (bisection in log x; the time constant
+/// grows with the damping), or `None` if tau is not positive and finite or the weights are
+/// both zero.
+pub fn damping_multiplier(
+    tau_s: f64,
+    dt_s: f64,
+    horizon: usize,
+    eta_scale: f64,
+    effort: f64,
+    smooth: f64,
+) -> Option<f64> {
+    let positive = |v: f64| v > 0.0 && v.is_finite();
+    let weights_ok = effort >= 0.0 && smooth >= 0.0 && effort + smooth > 0.0;
+    if !positive(tau_s) || !positive(dt_s) || !positive(eta_scale) || !weights_ok {
+        return None;
+    }
+    let tau = |lx: f64| servo_time_constant(lx.exp(), dt_s, horizon, eta_scale, effort, smooth);
+    let (mut lo, mut hi) = ((1e-9f64).ln(), (1e12f64).ln());
+    if !(tau(lo) <= tau_s && tau(hi) >= tau_s) {
+        return None;
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if tau(mid) < tau_s {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+        if hi - lo < 1e-12 {
+            break;
+        }
+    }
+    Some((0.5 * (lo + hi)).exp())
 }
 
 /// One QP about `nominal`; returns the new U and the interior-point iterations.

@@ -478,6 +478,20 @@ impl NavigatorParams {
         }
         nonneg("mpc.effort_weight", self.mpc.effort_weight)?;
         nonneg("mpc.smooth_weight", self.mpc.smooth_weight)?;
+        if let Some(tau) = self.mpc.servo_time_constant_s {
+            if !(tau > 0.0 && tau.is_finite()) {
+                return Err(format!(
+                    "controller.mpc.servo_time_constant_s must be positive and finite, got {tau}"
+                ));
+            }
+            if self.mpc.effort_weight + self.mpc.smooth_weight <= 0.0 {
+                return Err(
+                    "controller.mpc.servo_time_constant_s needs effort_weight or \
+                            smooth_weight above zero (their ratio is the damping's shape)"
+                        .into(),
+                );
+            }
+        }
         nonneg("mpc.sqp_tol", self.mpc.sqp_tol)?;
         if self.mpc.sqp_iters == 0 || self.mpc.solver_max_iter == 0 {
             return Err(

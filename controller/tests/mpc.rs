@@ -628,3 +628,97 @@ fn a_reused_solver_solves_within_tolerance_and_rebuilds_on_a_new_pattern() {
     }
     assert_eq!((fresh_ws.builds, fresh_ws.reuses), (2, 0));
 }
+
+/// The closed loop of the MPC (`mpc::solve_with`, the QP the navigator runs) on a plant equal
+/// to its model, e(t+1) = e(t) + J u_0 dt, from a small error: the e-folding time of |e|
+/// measured between 10 % and 1 % of its start.
+fn measured_servo_time_constant(j: [[f64; 3]; 2], params: &MpcParams) -> f64 {
+    let l = limits();
+    let net = image_net(j);
+    let jm = nalgebra::Matrix2x3::from_row_slice(&[
+        j[0][0], j[0][1], j[0][2], j[1][0], j[1][1], j[1][2],
+    ]);
+    let dt = 1.0 / 30.0;
+    let mut ws = mpc::MpcWorkspace::default();
+    let (mut e, mut q, mut u_prev) = ([0.02, -0.015], [0.0, 0.0, 0.2], [0.0; 3]);
+    let e0 = f64::hypot(e[0], e[1]);
+    let (mut t10, mut t1) = (None, None);
+    let mut warm: Option<Vec<[f64; 3]>> = None;
+    for k in 1..=400 {
+        let p = MpcProblem {
+            dt_s: dt,
+            e_n: e,
+            q,
+            vmax: l.velocity_max,
+            qmin: l.position_min,
+            qmax: l.position_max,
+            u3_max: 0.0,
+            u3_ref: 0.0,
+            u_prev,
+            image: &net,
+            shape: None,
+        };
+        let sol = mpc::solve_with(&mut ws, &p, params, warm.as_deref(), [0.0; 3]).unwrap();
+        let u = sol.u[0];
+        let de = jm * nalgebra::Vector3::from(u) * dt;
+        e = [e[0] + de[0], e[1] + de[1]];
+        for a in 0..3 {
+            q[a] += l.velocity_max[a] * u[a] * dt;
+        }
+        u_prev = u;
+        warm = Some(sol.u[1..].to_vec());
+        let r = f64::hypot(e[0], e[1]) / e0;
+        if t10.is_none() && r < 0.1 {
+            t10 = Some(k as f64 * dt);
+        }
+        if t1.is_none() && r < 0.01 {
+            t1 = Some(k as f64 * dt);
+            break;
+        }
+    }
+    let (t10, t1) = (t10.expect("reaches 10 %"), t1.expect("reaches 1 %"));
+    (t1 - t10) / std::f64::consts::LN_10
+}
+
+#[test]
+fn the_servo_time_constant_holds_whatever_the_learned_jacobians_size() {
+    // The twin's calibrated Jacobian (docs/robot.md) and the same scaled by 1/9 (the size the
+    // paper's gradient law had learned when exploration stopped, issue 19) and by 3.
+    let j = |s: f64| [[0.0, -3.7 * s, 0.0], [3.4 * s, 0.0, 0.0]];
+    let fixed = MpcParams {
+        effort_weight: 0.0288,
+        smooth_weight: 0.00144,
+        ..MpcParams::default()
+    };
+    let timed = MpcParams {
+        servo_time_constant_s: Some(0.2),
+        ..fixed.clone()
+    };
+    let taus: Vec<(f64, f64, f64)> = [1.0 / 9.0, 1.0, 3.0]
+        .iter()
+        .map(|&s| {
+            (
+                s,
+                measured_servo_time_constant(j(s), &fixed),
+                measured_servo_time_constant(j(s), &timed),
+            )
+        })
+        .collect();
+    eprintln!("scale, tau fixed damping, tau 0.2 s target: {taus:?}");
+    for &(s, _, tau) in &taus {
+        // The step quantisation of the 10 % and 1 % crossings: one control period each.
+        assert!(
+            (tau - 0.2).abs() < 0.2 * 0.1 + 2.0 / 30.0 / std::f64::consts::LN_10,
+            "scale {s}: tau {tau} s"
+        );
+    }
+    // The fixed damping's loop speeds up with the learned Jacobian (the cause of the chatter
+    // once the Jacobian is identified, issue 19).
+    assert!(taus[0].1 > 3.0 * taus[1].1, "fixed damping: {taus:?}");
+    // The model's own time constant agrees with the scalar analysis.
+    let x = mpc::damping_multiplier(0.2, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144).unwrap();
+    let tau = mpc::servo_time_constant(x, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144);
+    assert!((tau - 0.2).abs() < 1e-9, "{tau}");
+    assert!(mpc::damping_multiplier(0.0, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144).is_none());
+    assert!(mpc::damping_multiplier(0.2, 1.0 / 30.0, 20, 1.0, 0.0, 0.0).is_none());
+}

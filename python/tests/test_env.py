@@ -109,7 +109,8 @@ def venv_obs_shape(fns):
 
 @pytest.mark.parametrize("method", ["planning", "no-planning"])
 def test_a_short_episode_of_each_controller(method):
-    env = endotwin.make("task1", seed=1, depth="oracle", goal_advance_m=0.004, time_limit_s=6.0)
+    # 12 s: the controller explores without inserting for about 10.3 s (issue 19's identification).
+    env = endotwin.make("task1", seed=1, depth="oracle", goal_advance_m=0.004, time_limit_s=12.0)
     nav = endotwin.Navigator(method)
     start = env.reset()[1]["truth"]["insertion_m"]
     res = endotwin.run_episode(env, nav)
