@@ -337,8 +337,8 @@ pub fn solve(
 pub struct MpcWorkspace {
     reuse: bool,
     cached: Option<CachedSolver>,
-    /// The last [`damping_multiplier`] and the inputs it was computed for.
-    damping: Option<(DampingKey, f64)>,
+    /// The last [`ScalarServo::multiplier`], with the tau and the loop it was computed for.
+    damping: Option<(f64, ScalarServo, f64)>,
     /// Solvers built so far.
     pub builds: u64,
     /// QPs solved on a reused solver.
@@ -510,15 +510,119 @@ pub fn solve_with(
     })
 }
 
-/// The inputs [`damping_multiplier`] depends on (the key of its cache in [`MpcWorkspace`]).
+/// One image mode of the MPC as a scalar loop: everything its closed loop depends on besides
+/// the damping's scale (see [`damping_weights`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct DampingKey {
-    tau_s: f64,
-    dt_s: f64,
-    horizon: usize,
-    eta_scale: f64,
-    effort: f64,
-    smooth: f64,
+pub struct ScalarServo {
+    /// The prediction interval, s.
+    pub dt_s: f64,
+    /// Phi, the horizon.
+    pub horizon: usize,
+    /// eta_k = eta_scale / 2^k.
+    pub eta_scale: f64,
+    /// rho_u before scaling, mm^2 (only its ratio to `smooth_weight` matters).
+    pub effort_weight: f64,
+    /// rho_d before scaling, mm^2.
+    pub smooth_weight: f64,
+}
+
+impl ScalarServo {
+    /// The scalar loop of `params` at the prediction interval `dt_s`.
+    pub fn of(params: &MpcParams, dt_s: f64) -> Self {
+        Self {
+            dt_s,
+            horizon: params.horizon,
+            eta_scale: params.eta_scale,
+            effort_weight: params.effort_weight,
+            smooth_weight: params.smooth_weight,
+        }
+    }
+
+    /// The first move of the MPC with weights (x rho_u, x rho_d) and b = h = 1 on its own
+    /// model: v_0 = -k_e e + k_u v_prev from the unconstrained optimum over the Phi + 1
+    /// stages; returns (k_e, k_u), or `None` if the cost is not strictly convex.
+    pub fn gains(&self, x: f64) -> Option<(f64, f64)> {
+        let n = self.horizon + 1;
+        let (ru, rd) = (x * self.effort_weight, x * self.smooth_weight);
+        let mut hm = DMatrix::<f64>::zeros(n, n);
+        let mut ge = nalgebra::DVector::<f64>::zeros(n);
+        // e(k+1) = e0 + sum_{j<=k} v_j: d e(k+1) / d v_j = 1 for j <= k.
+        for k in 0..n {
+            let w = self.eta_scale / 2f64.powi(k as i32);
+            for i in 0..=k {
+                ge[i] += 2.0 * w;
+                for j in 0..=k {
+                    hm[(i, j)] += 2.0 * w;
+                }
+            }
+        }
+        for k in 0..n {
+            hm[(k, k)] += 2.0 * ru + 2.0 * rd * if k + 1 < n { 2.0 } else { 1.0 };
+            if k > 0 {
+                hm[(k, k - 1)] -= 2.0 * rd;
+                hm[(k - 1, k)] -= 2.0 * rd;
+            }
+        }
+        let mut gu = nalgebra::DVector::<f64>::zeros(n);
+        gu[0] = -2.0 * rd;
+        let ch = hm.cholesky()?;
+        Some((ch.solve(&ge)[0], -ch.solve(&gu)[0]))
+    }
+
+    /// The time constant (s) of the loop under the MPC with weights (x rho_u, x rho_d) and
+    /// b = h = 1: e' = e + v_0 with v_0 from [`ScalarServo::gains`]; tau = -dt / ln
+    /// |lambda|_max of that two-state loop.
+    pub fn time_constant(&self, x: f64) -> f64 {
+        let Some((k_e, k_u)) = self.gains(x) else {
+            return f64::NAN;
+        };
+        // The loop on (e, v_prev): [[1 - k_e, k_u], [-k_e, k_u]], determinant k_u.
+        let tr = 1.0 - k_e + k_u;
+        let det = k_u;
+        let disc = tr * tr - 4.0 * det;
+        let r = if disc >= 0.0 {
+            (tr.abs() + disc.sqrt()) / 2.0
+        } else {
+            det.abs().sqrt()
+        };
+        if r <= 0.0 {
+            0.0
+        } else if r >= 1.0 {
+            f64::INFINITY
+        } else {
+            -self.dt_s / r.ln()
+        }
+    }
+
+    /// x such that [`ScalarServo::time_constant`] is `tau_s` (bisection in log x; the time
+    /// constant grows with the damping), or `None` if tau, dt or eta are not positive and
+    /// finite or the weights are both zero.
+    pub fn multiplier(&self, tau_s: f64) -> Option<f64> {
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        let weights_ok = self.effort_weight >= 0.0
+            && self.smooth_weight >= 0.0
+            && self.effort_weight + self.smooth_weight > 0.0;
+        if !positive(tau_s) || !positive(self.dt_s) || !positive(self.eta_scale) || !weights_ok {
+            return None;
+        }
+        let tau = |lx: f64| self.time_constant(lx.exp());
+        let (mut lo, mut hi) = ((1e-9f64).ln(), (1e12f64).ln());
+        if !(tau(lo) <= tau_s && tau(hi) >= tau_s) {
+            return None;
+        }
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if tau(mid) < tau_s {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+            if hi - lo < 1e-12 {
+                break;
+            }
+        }
+        Some((0.5 * (lo + hi)).exp())
+    }
 }
 
 /// The smallest weights rho_u, rho_d can take under `servo_time_constant_s`: regularisation,
@@ -533,7 +637,8 @@ const DAMPING_FLOOR_MM2: f64 = 1e-6;
 /// sqrt 2). Its cost sum eta_k h^2 e(k+1)^2 + rho_u u_k^2 + rho_d (u_k - u_{k-1})^2 is, in
 /// v = b u, h^2 times the same problem with b = 1 and weights rho / (h^2 b^2): its closed loop
 /// depends on rho / (h^2 sigma^2 dt^2) alone. So rho = x h^2 sigma^2 dt^2 (rho_u, rho_d) with
-/// x from [`damping_multiplier`], floored at regularisation level.
+/// x from [`ScalarServo::multiplier`] (kept in `ws` while its inputs stay the same), floored at
+/// regularisation level.
 pub fn damping_weights(
     ws: &mut MpcWorkspace,
     params: &MpcParams,
@@ -543,26 +648,11 @@ pub fn damping_weights(
     let Some(tau_s) = params.servo_time_constant_s else {
         return Ok((params.effort_weight, params.smooth_weight));
     };
-    let key = DampingKey {
-        tau_s,
-        dt_s,
-        horizon: params.horizon,
-        eta_scale: params.eta_scale,
-        effort: params.effort_weight,
-        smooth: params.smooth_weight,
-    };
+    let servo = ScalarServo::of(params, dt_s);
     let x = match ws.damping {
-        Some((k, x)) if k == key => x,
+        Some((t, sv, x)) if t == tau_s && sv == servo => x,
         _ => {
-            let x = damping_multiplier(
-                tau_s,
-                dt_s,
-                params.horizon,
-                params.eta_scale,
-                params.effort_weight,
-                params.smooth_weight,
-            )
-            .ok_or_else(|| {
+            let x = servo.multiplier(tau_s).ok_or_else(|| {
                 MpcError::Input(format!(
                     "servo_time_constant_s = {tau_s} s cannot be met with dt = {dt_s} s and \
                      effort_weight = {}, smooth_weight = {} (tau must be positive and finite, \
@@ -570,7 +660,7 @@ pub fn damping_weights(
                     params.effort_weight, params.smooth_weight
                 ))
             })?;
-            ws.damping = Some((key, x));
+            ws.damping = Some((tau_s, servo, x));
             x
         }
     };
@@ -582,99 +672,6 @@ pub fn damping_weights(
         (m * params.effort_weight).max(DAMPING_FLOOR_MM2),
         (m * params.smooth_weight).max(DAMPING_FLOOR_MM2),
     ))
-}
-
-/// The time constant (s) of one image mode's closed loop under the MPC with weights
-/// (x rho_u, x rho_d) and b = h = 1 (see [`damping_weights`]): the MPC applied to its own
-/// model, e' = e + v_0 with v_0 = -k_e e + k_u v_prev from the unconstrained optimum over the
-/// Phi + 1 stages; tau = -dt / ln |lambda|_max of that two-state loop.
-pub fn servo_time_constant(
-    x: f64,
-    dt_s: f64,
-    horizon: usize,
-    eta_scale: f64,
-    effort: f64,
-    smooth: f64,
-) -> f64 {
-    let n = horizon + 1;
-    let (ru, rd) = (x * effort, x * smooth);
-    let mut hm = DMatrix::<f64>::zeros(n, n);
-    let mut ge = nalgebra::DVector::<f64>::zeros(n);
-    // e(k+1) = e0 + sum_{j<=k} v_j: d e(k+1) / d v_j = 1 for j <= k.
-    for k in 0..n {
-        let w = eta_scale / 2f64.powi(k as i32);
-        for i in 0..=k {
-            ge[i] += 2.0 * w;
-            for j in 0..=k {
-                hm[(i, j)] += 2.0 * w;
-            }
-        }
-    }
-    for k in 0..n {
-        hm[(k, k)] += 2.0 * ru + 2.0 * rd * if k + 1 < n { 2.0 } else { 1.0 };
-        if k > 0 {
-            hm[(k, k - 1)] -= 2.0 * rd;
-            hm[(k - 1, k)] -= 2.0 * rd;
-        }
-    }
-    let mut gu = nalgebra::DVector::<f64>::zeros(n);
-    gu[0] = -2.0 * rd;
-    let Some(ch) = hm.cholesky() else {
-        return f64::NAN;
-    };
-    let k_e = ch.solve(&ge)[0];
-    let k_u = -ch.solve(&gu)[0];
-    // The loop on (e, v_prev): [[1 - k_e, k_u], [-k_e, k_u]].
-    let tr = 1.0 - k_e + k_u;
-    let det = (1.0 - k_e) * k_u + k_e * k_u;
-    let disc = tr * tr - 4.0 * det;
-    let r = if disc >= 0.0 {
-        ((tr.abs() + disc.sqrt()) / 2.0).abs()
-    } else {
-        det.abs().sqrt()
-    };
-    if r <= 0.0 {
-        0.0
-    } else if r >= 1.0 {
-        f64::INFINITY
-    } else {
-        -dt_s / r.ln()
-    }
-}
-
-/// x such that [`servo_time_constant`] is `tau_s` (bisection in log x; the time constant
-/// grows with the damping), or `None` if tau is not positive and finite or the weights are
-/// both zero.
-pub fn damping_multiplier(
-    tau_s: f64,
-    dt_s: f64,
-    horizon: usize,
-    eta_scale: f64,
-    effort: f64,
-    smooth: f64,
-) -> Option<f64> {
-    let positive = |v: f64| v > 0.0 && v.is_finite();
-    let weights_ok = effort >= 0.0 && smooth >= 0.0 && effort + smooth > 0.0;
-    if !positive(tau_s) || !positive(dt_s) || !positive(eta_scale) || !weights_ok {
-        return None;
-    }
-    let tau = |lx: f64| servo_time_constant(lx.exp(), dt_s, horizon, eta_scale, effort, smooth);
-    let (mut lo, mut hi) = ((1e-9f64).ln(), (1e12f64).ln());
-    if !(tau(lo) <= tau_s && tau(hi) >= tau_s) {
-        return None;
-    }
-    for _ in 0..200 {
-        let mid = 0.5 * (lo + hi);
-        if tau(mid) < tau_s {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-        if hi - lo < 1e-12 {
-            break;
-        }
-    }
-    Some((0.5 * (lo + hi)).exp())
 }
 
 /// One QP about `nominal`; returns the new U and the interior-point iterations.

@@ -716,9 +716,83 @@ fn the_servo_time_constant_holds_whatever_the_learned_jacobians_size() {
     // once the Jacobian is identified, issue 19).
     assert!(taus[0].1 > 3.0 * taus[1].1, "fixed damping: {taus:?}");
     // The model's own time constant agrees with the scalar analysis.
-    let x = mpc::damping_multiplier(0.2, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144).unwrap();
-    let tau = mpc::servo_time_constant(x, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144);
+    let servo = mpc::ScalarServo::of(&fixed, 1.0 / 30.0);
+    let x = servo.multiplier(0.2).unwrap();
+    let tau = servo.time_constant(x);
     assert!((tau - 0.2).abs() < 1e-9, "{tau}");
-    assert!(mpc::damping_multiplier(0.0, 1.0 / 30.0, 20, 1.0, 0.0288, 0.00144).is_none());
-    assert!(mpc::damping_multiplier(0.2, 1.0 / 30.0, 20, 1.0, 0.0, 0.0).is_none());
+    assert!(servo.multiplier(0.0).is_none());
+    let undamped = mpc::ScalarServo {
+        effort_weight: 0.0,
+        smooth_weight: 0.0,
+        ..servo
+    };
+    assert!(undamped.multiplier(0.2).is_none());
+}
+
+/// The dominant pole of one image mode under the MPC's first move (gains of
+/// `ScalarServo::gains` at multiplier `x`, designed for the model b = 1) on a plant of gain
+/// `plant` (the true Jacobian over the learned one) whose image reaches the controller `delay`
+/// control periods late: the state is (e_t, .., e_{t-delay}, v_prev).
+fn dominant_pole(
+    servo: &mpc::ScalarServo,
+    x: f64,
+    plant: f64,
+    delay: usize,
+) -> nalgebra::Complex<f64> {
+    let (k_e, k_u) = servo.gains(x).unwrap();
+    let n = delay + 2;
+    let mut a = nalgebra::DMatrix::<f64>::zeros(n, n);
+    a[(0, 0)] = 1.0;
+    a[(0, delay)] -= plant * k_e;
+    a[(0, n - 1)] += plant * k_u;
+    for i in 1..=delay {
+        a[(i, i - 1)] = 1.0;
+    }
+    a[(n - 1, delay)] -= k_e;
+    a[(n - 1, n - 1)] += k_u;
+    a.complex_eigenvalues()
+        .iter()
+        .copied()
+        .max_by(|p, q| p.norm().total_cmp(&q.norm()))
+        .unwrap()
+}
+
+#[test]
+fn the_scenarios_servo_time_constant_is_damped_under_latency_and_a_wrong_jacobian() {
+    // scenarios/task*.toml: tau = 0.2 s with the first build's weights' ratio, 30 Hz.
+    let params = MpcParams {
+        effort_weight: 0.0288,
+        smooth_weight: 0.00144,
+        ..MpcParams::default()
+    };
+    let servo = mpc::ScalarServo::of(&params, 1.0 / 30.0);
+    let x = servo.multiplier(0.2).unwrap();
+    for plant in [0.8, 1.0, 1.25] {
+        // One frame late: the dominant pole stays real (no oscillation) and inside the unit
+        // circle.
+        let p = dominant_pole(&servo, x, plant, 1);
+        assert!(
+            p.norm() < 0.9 && p.im.abs() < 1e-9,
+            "plant {plant}, one frame: {p}"
+        );
+        // Two frames late: damping ratio at least 0.7.
+        let p = dominant_pole(&servo, x, plant, 2);
+        let (s, w) = (-p.norm().ln(), p.im.atan2(p.re).abs());
+        let zeta = s / s.hypot(w);
+        assert!(
+            p.norm() < 0.9 && zeta >= 0.7,
+            "plant {plant}, two frames: {p}, zeta {zeta}"
+        );
+    }
+    // The paper's cost with regularisation only, one frame late: on the unit circle (the
+    // chatter), and the fixed damping with the identified Jacobian: a 3.7 Hz oscillation.
+    let reg = mpc::ScalarServo::of(&MpcParams::default(), 1.0 / 30.0);
+    let h2b2 = 1.44 * (3.55f64 / 30.0).powi(2);
+    let p = dominant_pole(&reg, 1.0 / h2b2, 1.0, 1);
+    assert!(
+        p.norm() > 0.99 && p.im.abs() > 0.5,
+        "regularisation only: {p}"
+    );
+    let p = dominant_pole(&servo, 1.0 / h2b2, 1.0, 1);
+    assert!(p.im.atan2(p.re).abs() > 0.5, "fixed damping: {p}");
 }
