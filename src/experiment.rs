@@ -37,7 +37,7 @@ use anyhow::{bail, Context, Result};
 use endotwin_controller::supervisor::Mode;
 use endotwin_controller::{ControlMethod, InsertionMode, Method};
 use endotwin_sim::anatomy::{Anatomy, AnatomyShape};
-use endotwin_sim::config::PhantomConfig;
+use endotwin_sim::config::{PhantomConfig, WallModel};
 use endotwin_sim::rng::SimRng;
 use serde::{Deserialize, Serialize};
 
@@ -226,6 +226,10 @@ pub struct ExperimentOptions {
     pub energy_scale_j: Option<f64>,
     /// Who decides the insertion speed, overriding each scenario's `controller.insertion_mode`.
     pub insertion_mode: Option<InsertionMode>,
+    /// Wall model of the anatomy cases, overriding `task3.toml`'s `tissue.model`. Whenever an
+    /// anatomy runs on the compliant colon, its segments and their tethers come from the
+    /// anatomy ([`Anatomy::tissue_segments`]), never from the scenario file's arc lengths.
+    pub anatomy_tissue: Option<WallModel>,
     /// Show progress bars (stderr).
     pub progress: bool,
 }
@@ -248,6 +252,7 @@ impl Default for ExperimentOptions {
             time_limit_s: None,
             energy_scale_j: None,
             insertion_mode: None,
+            anatomy_tissue: None,
             progress: true,
         }
     }
@@ -530,6 +535,9 @@ pub struct TrialResult {
     pub controller: String,
     /// Who decided the insertion speed (`controller.insertion_mode`: `optimised`, `shared-policy`).
     pub insertion: String,
+    /// The wall model the trial ran on (`tissue.model`: `rigid`, `compliant`).
+    #[serde(default)]
+    pub tissue_model: String,
     /// E_s of the combined MPC in this trial, J (`controller.mpc.energy_scale_j`).
     pub energy_scale_j: f64,
     /// Trial index.
@@ -776,6 +784,8 @@ pub struct RunInfo {
     pub tasks: Vec<u32>,
     /// Generated anatomies run.
     pub anatomies: usize,
+    /// Wall model of the anatomy cases (`rigid`, `compliant`; empty when none ran).
+    pub anatomy_tissue: String,
 }
 
 /// Per-controller summary of one metric over the statistics' trials.
@@ -1054,7 +1064,7 @@ pub fn render_table(report: &ExperimentReport) -> String {
     let _ = writeln!(s, "# Navigation benchmark in the twin\n");
     let _ = writeln!(
         s,
-        "Controllers: {}; insertion `{}`, E_s = {} mJ; {} trial(s) per case (experiment seed {}); paper tasks {:?}; {} randomised anatomies; depth `{}`{}.\n",
+        "Controllers: {}; insertion `{}`, E_s = {} mJ; {} trial(s) per case (experiment seed {}); paper tasks {:?}; {} randomised anatomies{}; depth `{}`{}.\n",
         info.controllers.join(", "),
         info.insertion,
         info.energy_scale_j * 1e3,
@@ -1062,6 +1072,11 @@ pub fn render_table(report: &ExperimentReport) -> String {
         info.seed,
         info.tasks,
         info.anatomies,
+        if info.anatomy_tissue.is_empty() {
+            String::new()
+        } else {
+            format!(" (`{}` wall)", info.anatomy_tissue)
+        },
         info.depth,
         match info.goal_advance_m {
             Some(a) => format!(", **shortened goal: initial insertion + {a:.2} m** (not the paper's task, no caecal intubation)"),
@@ -1337,6 +1352,12 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
         let mut base = Scenario::load(&file)?;
         if let Some(a) = anatomy {
             base.twin.phantom = PhantomConfig::Generated(a.generator.clone());
+            if let Some(m) = opts.anatomy_tissue {
+                base.twin.tissue.model = m;
+            }
+            if base.twin.tissue.model == WallModel::Compliant {
+                base.twin.tissue.segments = a.tissue_segments();
+            }
         }
         for trial in 0..opts.trials {
             let mut s = base.clone();
@@ -1404,6 +1425,11 @@ pub fn run_trial(spec: &TrialSpec, scenario_dir: &Path, out: Option<&Path>) -> T
         anatomy: spec.anatomy,
         controller: spec.controller.name.to_string(),
         insertion: spec.scenario.controller.insertion_mode.as_str().to_string(),
+        tissue_model: match spec.scenario.twin.tissue.model {
+            WallModel::Rigid => "rigid",
+            WallModel::Compliant => "compliant",
+        }
+        .to_string(),
         energy_scale_j: spec.scenario.controller.mpc.energy_scale_j,
         trial: spec.trial,
         randomisation: spec.randomisation,
@@ -1565,6 +1591,12 @@ pub fn gather(opts: &ExperimentOptions, results: Vec<TrialResult>) -> Experiment
         energy_scale_j: results.first().map_or(f64::NAN, |r| r.energy_scale_j),
         tasks: opts.tasks.clone(),
         anatomies: opts.anatomies,
+        anatomy_tissue: distinct(
+            results
+                .iter()
+                .filter(|r| r.anatomy.is_some())
+                .map(|r| r.tissue_model.as_str()),
+        ),
     };
     let cells = aggregate(&results, &opts.tasks, &opts.controllers);
     let (summaries, comparisons) = compare_controllers(&results, &opts.controllers, opts.seed);
@@ -1904,6 +1936,7 @@ mod tests {
             anatomy: None,
             controller: c.name.into(),
             insertion: "optimised".into(),
+            tissue_model: "rigid".into(),
             energy_scale_j: 1e-3,
             trial: k,
             randomisation: z,
@@ -2207,6 +2240,23 @@ mod tests {
             a[6].scenario.twin.endoscope.passive_length_m
         );
         assert_ne!(an[0].scenario.twin.phantom, an[6].scenario.twin.phantom);
+        assert_eq!(an[0].scenario.twin.tissue.model, WallModel::Rigid);
+        // On the compliant colon each anatomy carries its own segments, the tasks keep theirs.
+        let soft = plan(&ExperimentOptions {
+            anatomy_tissue: Some(WallModel::Compliant),
+            ..opts.clone()
+        })
+        .unwrap();
+        for (t, r) in soft.iter().zip(&a) {
+            match &t.anatomy {
+                Some(_) => {
+                    let g = Anatomy::generate(opts.seed, t.case[8..].parse().unwrap()).unwrap();
+                    assert_eq!(t.scenario.twin.tissue.model, WallModel::Compliant);
+                    assert_eq!(t.scenario.twin.tissue.segments, g.tissue_segments());
+                }
+                None => assert_eq!(t.scenario, r.scenario),
+            }
+        }
         let other = plan(&ExperimentOptions {
             seed: 2,
             ..opts.clone()

@@ -70,6 +70,7 @@ field_docs! {
     "endoscope.damping_ratio" => "Joint damping, fraction of critical.",
     "endoscope.initial_insertion_m" => "Shaft already inserted at t = 0, m.",
     "endoscope.initial_roll_rad" => "Roll of the scope about its axis in the drive at t = 0, rad (0: image down = gravity).",
+    "endoscope.initial_deflection_rad" => "Deflection motor angles [q1, q2] at t = 0, rad (the tip already bent; within the motor limits).",
     "tendons" => "Tendon drive of the active section (q1 up/down, q2 left/right).",
     "tendons.pulley_radius_m" => "Motor pulley radius: tendon travel = radius x q, m.",
     "tendons.tendon_offset_m" => "Tendon offset from the neutral axis, m.",

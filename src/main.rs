@@ -32,6 +32,14 @@ fn parse_insertion_mode(s: &str) -> Result<endotwin_controller::InsertionMode, S
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum TissueArg {
+    /// A fixed trimesh wall.
+    Rigid,
+    /// The compliant wall on a mobile, tethered colon (sim/src/tissue).
+    Compliant,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum DepthArg {
     /// The VDEN network (ONNX Runtime).
     Vden,
@@ -202,6 +210,10 @@ struct ExperimentArgs {
     /// Who decides the insertion speed in every trial: optimised (the MPC) or shared-policy.
     #[arg(long, value_parser = parse_insertion_mode)]
     insertion_mode: Option<endotwin_controller::InsertionMode>,
+    /// Wall of the randomised anatomies (default: task3.toml's `tissue.model`). `compliant`
+    /// runs them on the mobile colon with each anatomy's own segments and mesentery tethers.
+    #[arg(long, value_enum)]
+    anatomy_tissue: Option<TissueArg>,
     /// Depth source for every trial (default: each scenario's).
     #[arg(long, value_enum)]
     depth: Option<DepthArg>,
@@ -618,6 +630,7 @@ fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
         time_limit_s,
         energy_scale_j,
         insertion_mode,
+        anatomy_tissue,
     } = args;
     let defaults = endotwin::experiment::ExperimentOptions::default();
     let tasks: Vec<u32> = if tasks.trim() == "none" || tasks.trim().is_empty() {
@@ -650,6 +663,10 @@ fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
         time_limit_s,
         energy_scale_j,
         insertion_mode,
+        anatomy_tissue: anatomy_tissue.map(|t| match t {
+            TissueArg::Rigid => endotwin_sim::config::WallModel::Rigid,
+            TissueArg::Compliant => endotwin_sim::config::WallModel::Compliant,
+        }),
         progress: true,
     };
     let report = endotwin::experiment::run(&opts)?;

@@ -146,3 +146,42 @@ fn generated_phantoms_are_watertight_apart_from_the_entry() {
         }
     }
 }
+
+#[test]
+fn an_anatomys_mesentery_mobility_sets_its_compliant_colons_tethers() {
+    use endotwin_sim::anatomy::MOBILITY_REFERENCE_FORCE_N;
+    use endotwin_sim::config::{MESENTERIC_TETHER_N_PER_M2, RETROPERITONEAL_TETHER_N_PER_M2};
+    // The reference reproduces the mesenteric estimate: 0.1 m of mobility over 0.4 m.
+    assert!((MOBILITY_REFERENCE_FORCE_N / (0.1 * 0.4) - MESENTERIC_TETHER_N_PER_M2).abs() < 1e-9);
+    for k in 0..6 {
+        let a = Anatomy::generate(11, k).expect("an anatomy");
+        let t = a.tissue_segments();
+        assert_eq!(t.len(), a.segments.len());
+        // The spans tile the centreline from the anal verge to the caecal pole.
+        assert_eq!(t[0].s_start_m, 0.0);
+        for w in t.windows(2) {
+            assert_eq!(w[0].s_end_m, w[1].s_start_m);
+        }
+        assert!((t.last().unwrap().s_end_m - a.shape.total_length_m).abs() < 0.01);
+        for (seg, ts) in a.segments.iter().zip(&t) {
+            assert_eq!(ts.label, seg.segment.name());
+            let k = ts.tether_stiffness_n_per_m2;
+            assert!(k > 0.0 && k <= RETROPERITONEAL_TETHER_N_PER_M2, "{ts:?}");
+            // The drawn mobility is what the reference push reaches (unless capped at fused).
+            let reach = MOBILITY_REFERENCE_FORCE_N / (k * (ts.s_end_m - ts.s_start_m));
+            if k < RETROPERITONEAL_TETHER_N_PER_M2 {
+                assert!((reach - seg.mobility_m).abs() < 1e-9 * seg.mobility_m.max(1.0));
+            } else {
+                assert!(reach >= seg.mobility_m - 1e-12);
+            }
+            // The mesenteric segments are the mobile ones, the retroperitoneal nearly fixed.
+            match seg.segment {
+                Segment::Sigmoid | Segment::Transverse => assert!(k < 1000.0, "{ts:?}"),
+                Segment::Rectum | Segment::Descending | Segment::Ascending => {
+                    assert!(k > 1000.0, "{ts:?}")
+                }
+                _ => {}
+            }
+        }
+    }
+}

@@ -36,7 +36,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{FoldConfig, GeneratorConfig};
+use crate::config::{
+    FoldConfig, GeneratorConfig, TissueSegment, MESENTERIC_TETHER_N_PER_M2,
+    RETROPERITONEAL_TETHER_N_PER_M2,
+};
 use crate::rng::SimRng;
 
 /// A closed interval `[lo, hi]` with its source.
@@ -267,6 +270,12 @@ impl Segment {
         }
     }
 }
+
+/// The push under which a segment reaches its drawn mobility, in N: the reference of
+/// [`MESENTERIC_TETHER_N_PER_M2`] (4 N displace a 0.4 m sigmoid by 0.1 m, within the pushing
+/// forces measured in vivo, below 10 N 95 % of the time, doi 10.1067/mge.2000.107218), so a
+/// sigmoid drawn with that length and mobility gets exactly that tether.
+pub const MOBILITY_REFERENCE_FORCE_N: f64 = MESENTERIC_TETHER_N_PER_M2 * 0.4 * 0.1;
 
 /// One labelled span of the centreline.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -973,6 +982,33 @@ impl Anatomy {
             shape,
             attempts: 0,
         })
+    }
+
+    /// The compliant colon's segments for this anatomy (`tissue.segments`): each span's arc
+    /// lengths, with the tether stiffness that lets the drawn mesentery mobility be reached
+    /// under [`MOBILITY_REFERENCE_FORCE_N`] spread over the segment,
+    /// k = F_ref / (mobility x length), at most the retroperitoneal value (a segment drawn
+    /// with no mobility is fused, as the rectum, descending and ascending colon).
+    pub fn tissue_segments(&self) -> Vec<TissueSegment> {
+        self.segments
+            .iter()
+            .map(|g| {
+                let length_m = (g.s_end_m - g.s_start_m).max(1e-6);
+                let k = if g.mobility_m > 0.0 {
+                    (MOBILITY_REFERENCE_FORCE_N / (g.mobility_m * length_m))
+                        .min(RETROPERITONEAL_TETHER_N_PER_M2)
+                } else {
+                    RETROPERITONEAL_TETHER_N_PER_M2
+                };
+                TissueSegment {
+                    label: g.segment.name().to_string(),
+                    s_start_m: g.s_start_m,
+                    s_end_m: g.s_end_m,
+                    tether_stiffness_n_per_m2: k,
+                    wall_stiffness_n_per_m: None,
+                }
+            })
+            .collect()
     }
 
     /// The segment at arc length `s_m` (clamped to the ends).

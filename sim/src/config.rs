@@ -151,6 +151,10 @@ pub struct EndoscopeConfig {
     /// Roll of the scope about its own axis in the insertion drive at t = 0, in radians
     /// (0: the link frames' d2, the camera's image "down", along gravity).
     pub initial_roll_rad: f64,
+    /// Deflection motor angles q1, q2 at t = 0, in radians (the tip already bent, as a
+    /// clinician may leave it: the lumen then starts off the image centre). Within the motors'
+    /// position limits.
+    pub initial_deflection_rad: [f64; 2],
 }
 
 impl Default for EndoscopeConfig {
@@ -167,6 +171,7 @@ impl Default for EndoscopeConfig {
             damping_ratio: 0.0,
             initial_insertion_m: 0.15,
             initial_roll_rad: 0.0,
+            initial_deflection_rad: [0.0, 0.0],
         }
     }
 }

@@ -420,6 +420,19 @@ impl ScopeBody {
         if !scope.initial_roll_rad.is_finite() {
             return Err(cfg_err("endoscope.initial_roll_rad", "must be finite"));
         }
+        for (i, &q) in scope.initial_deflection_rad.iter().enumerate() {
+            if !(q >= limits.position_min[i] && q <= limits.position_max[i]) {
+                return Err(cfg_err(
+                    "endoscope.initial_deflection_rad",
+                    format!(
+                        "q{} = {q} rad is outside the motor's range {}..={} rad",
+                        i + 1,
+                        limits.position_min[i],
+                        limits.position_max[i]
+                    ),
+                ));
+            }
+        }
         if !(physics.dt_s > 0.0 && physics.dt_s <= 0.01) {
             return Err(cfg_err(
                 "physics.dt_s",
@@ -540,7 +553,11 @@ impl ScopeBody {
                 active_joints.push((j, hi - lo));
             }
         }
-        let q0 = [0.0, 0.0, scope.initial_insertion_m];
+        let q0 = [
+            scope.initial_deflection_rad[0],
+            scope.initial_deflection_rad[1],
+            scope.initial_insertion_m,
+        ];
         let tip0 = rod.tip_pose().translation.vector;
         let progress = crate::progress::ProgressTracker::start(
             &phantom.centreline,
