@@ -713,6 +713,16 @@ impl Scenario {
                 if path == "controller.blind_straighten_gain" {
                     out.push_str("# Initial image Jacobian guess [[du/dq1, du/dq2, du/dq3], [dv/dq1, ...]] in image half-widths per\n# second at full motor speed; absent = zero weights and exploration.\n# initial_jacobian = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]\n");
                 }
+                if path == "physics.gravity_m_s2" {
+                    // patient_position is unset by default, so not written: shown as an example.
+                    out.push_str(line);
+                    out.push('\n');
+                    out.push_str(&format!(
+                        "# {}\n# patient_position = \"left-lateral\"\n",
+                        doc_of!("physics.patient_position")
+                    ));
+                    continue;
+                }
                 if path == "goal.time_limit_s" {
                     // progress_m is unset by default, so not written: shown as an example.
                     out.push_str(&format!(

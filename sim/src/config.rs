@@ -230,8 +230,11 @@ impl Default for WheelConfig {
 pub struct PhysicsConfig {
     /// Physics time step, in seconds (the control period is divided into whole steps).
     pub dt_s: f64,
-    /// Gravity vector in the world frame, in m/s^2.
+    /// Gravity vector in the world frame, in m/s^2 (ignored when `patient_position` is set).
     pub gravity_m_s2: [f64; 3],
+    /// The patient's position on the table, which sets gravity in the phantom's anatomical
+    /// frame (see [`PatientPosition`]). `None`: `gravity_m_s2` as given.
+    pub patient_position: Option<PatientPosition>,
     /// Coulomb friction coefficient between the endoscope and the phantom wall.
     pub wall_friction: f64,
     /// Solver iterations (rapier substeps) per step (default 2: 1 ms substeps of 2 PGS sweeps,
@@ -244,8 +247,54 @@ impl Default for PhysicsConfig {
         Self {
             dt_s: 0.002,
             gravity_m_s2: [0.0, -9.81, 0.0],
+            patient_position: None,
             wall_friction: 0.1,
             solver_iterations: 2,
+        }
+    }
+}
+
+impl PhysicsConfig {
+    /// Gravity in the world frame, in m/s^2: from the patient's position when it is set,
+    /// `gravity_m_s2` otherwise.
+    pub fn gravity(&self) -> [f64; 3] {
+        match self.patient_position {
+            Some(p) => p.gravity_m_s2(),
+            None => self.gravity_m_s2,
+        }
+    }
+}
+
+/// Standard gravity, m/s^2 (CGPM 1901).
+pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
+
+/// The patient's position during the procedure, in the phantoms' anatomical frame: the anal
+/// verge at the origin, +z cranial, +y anterior, -x the patient's left (the built-in and
+/// generated phantoms; a mesh phantom must be given in that frame for the names to hold).
+/// Colonoscopy starts in the left lateral decubitus position as a rule, and patients are
+/// turned supine or prone to pass the flexures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PatientPosition {
+    /// On the back: gravity points posterior (-y).
+    Supine,
+    /// On the front: gravity points anterior (+y).
+    Prone,
+    /// On the left side: gravity points to the patient's left (-x).
+    LeftLateral,
+    /// On the right side: gravity points to the patient's right (+x).
+    RightLateral,
+}
+
+impl PatientPosition {
+    /// Gravity in the anatomical frame, m/s^2.
+    pub fn gravity_m_s2(self) -> [f64; 3] {
+        let g = STANDARD_GRAVITY_M_S2;
+        match self {
+            PatientPosition::Supine => [0.0, -g, 0.0],
+            PatientPosition::Prone => [0.0, g, 0.0],
+            PatientPosition::LeftLateral => [-g, 0.0, 0.0],
+            PatientPosition::RightLateral => [g, 0.0, 0.0],
         }
     }
 }

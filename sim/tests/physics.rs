@@ -344,3 +344,48 @@ fn physics_report() {
     let bench = vp::bench_physics(10.0);
     println!("BENCH {}", serde_json::to_string_pretty(&bench).unwrap());
 }
+
+/// The patient's position sets gravity in the anatomical frame, and the free tip sags along it:
+/// a straight 0.15 m of scope just past the entry of Task 1 (a 25 mm lumen) settles toward the
+/// wall that is down, whichever it is.
+#[test]
+fn the_patients_position_sets_where_the_tip_sags() {
+    use endotwin_sim::config::{PatientPosition, STANDARD_GRAVITY_M_S2};
+    let phantom = Phantom::builtin(BuiltinPhantom::Task1);
+    for (pos, axis, sign) in [
+        (PatientPosition::Supine, 1, -1.0),
+        (PatientPosition::Prone, 1, 1.0),
+        (PatientPosition::LeftLateral, 0, -1.0),
+        (PatientPosition::RightLateral, 0, 1.0),
+    ] {
+        let g = pos.gravity_m_s2();
+        assert_eq!(g[axis], sign * STANDARD_GRAVITY_M_S2, "{pos:?}");
+        assert_eq!(g.iter().filter(|v| **v != 0.0).count(), 1, "{pos:?}");
+        let physics = PhysicsConfig {
+            patient_position: Some(pos),
+            // Ignored once the position is set.
+            gravity_m_s2: [0.0, 0.0, 100.0],
+            ..Default::default()
+        };
+        assert_eq!(physics.gravity(), g);
+        let mut b = ScopeBody::new(
+            &EndoscopeConfig::default(),
+            &TendonConfig::default(),
+            &WheelConfig::default(),
+            &physics,
+            &vp::validation_limits(),
+            &phantom,
+            &mut SimRng::new(1),
+        )
+        .unwrap();
+        for _ in 0..500 {
+            b.step([0.0; 3]);
+        }
+        let tip = b.truth().camera.translation.vector;
+        let other = 1 - axis;
+        assert!(
+            sign * tip[axis] > 0.005 && tip[other].abs() < 0.5 * tip[axis].abs(),
+            "{pos:?}: tip at {tip:?} after 1 s"
+        );
+    }
+}

@@ -477,7 +477,7 @@ impl ScopeBody {
         };
         let (p0, t0) = phantom.entry();
         let entry_dir = Vector3::from(t0).normalize();
-        let g = Vector3::from(physics.gravity_m_s2);
+        let g = Vector3::from(physics.gravity());
         let down = if g.norm() > 0.0 { g } else { -Vector3::y() };
         let behind = length - scope.initial_insertion_m;
         let anchor = frame_along(Vector3::from(p0) - entry_dir * behind, entry_dir, down)
@@ -489,7 +489,7 @@ impl ScopeBody {
             BaseMode::Wheels {
                 max_force_n: max_force,
             },
-            physics.gravity_m_s2,
+            physics.gravity(),
             physics.dt_s,
             physics.solver_iterations as usize,
         );
