@@ -8,26 +8,27 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use endotwin::scenario::{DepthSource, Scenario};
+use endotwin::trace::TraceHeader;
 use endotwin::twin_run::{run_scenario, RunOptions};
 use endotwin_controller::Method;
 
 /// The deflection that puts the lumen 51-56 px (0.8-0.9 half-widths) off-centre in Task 1.
 const DEFLECTION_RAD: f64 = 0.75;
 
-/// The trace's columns by name, one vector of strings per column.
-fn columns(trace: &str) -> HashMap<String, Vec<String>> {
-    let mut lines = trace.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("a header")
-        .split(',')
-        .map(String::from)
+/// The trace's columns by name (`endotwin::trace::TraceHeader`), one vector per column.
+fn columns(trace: &str) -> HashMap<&'static str, Vec<String>> {
+    const NAMES: [&str; 6] = ["t_ns", "e_u_px", "e_v_px", "q3_m", "roi_found", "law"];
+    let (header, rows) = TraceHeader::split(trace).expect("a trace");
+    let idx: Vec<usize> = NAMES
+        .iter()
+        .map(|n| header.col(n).expect("a column"))
         .collect();
-    let mut cols: HashMap<String, Vec<String>> =
-        header.iter().map(|h| (h.clone(), Vec::new())).collect();
-    for line in lines {
-        for (h, v) in header.iter().zip(line.split(',')) {
-            cols.get_mut(h).unwrap().push(v.to_string());
+    let mut cols: HashMap<&'static str, Vec<String>> =
+        NAMES.iter().map(|n| (*n, Vec::new())).collect();
+    for line in rows {
+        let fields: Vec<&str> = line.split(',').collect();
+        for (n, &i) in NAMES.iter().zip(&idx) {
+            cols.get_mut(n).unwrap().push(fields[i].to_string());
         }
     }
     cols
