@@ -115,9 +115,9 @@ fn an_initial_deflection_outside_the_motor_range_is_refused_by_name() {
     let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"));
     let mut s = Scenario::load(&dir.join("task1.toml")).expect("task1 loads");
     s.twin.endoscope.initial_deflection_rad = [0.0, 9.0];
-    let err = run_scenario(&s, dir, &RunOptions::default())
-        .err()
-        .expect("a deflection beyond the motor limit is refused");
+    let Err(err) = run_scenario(&s, dir, &RunOptions::default()) else {
+        panic!("a deflection beyond the motor limit is refused");
+    };
     let msg = format!("{err:#}");
     assert!(
         msg.contains("endoscope.initial_deflection_rad") && msg.contains("q2"),
