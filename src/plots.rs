@@ -356,6 +356,21 @@ pub fn difficulty(path: &Path, groups: &[(String, Vec<(f64, bool)>)]) -> Result<
         lo -= 0.5;
         hi += 0.5;
     }
+    // Bins of equal count (quartiles of the difficulties), so that no rate stands on one or
+    // two anatomies; the axis is padded so the extreme points are not cut by it.
+    let bins = 4usize;
+    let mut sorted = xs.clone();
+    sorted.sort_by(f64::total_cmp);
+    let edges: Vec<f64> = (0..=bins)
+        .map(|b| {
+            if sorted.is_empty() {
+                lo + (hi - lo) * b as f64 / bins as f64
+            } else {
+                sorted[((sorted.len() - 1) * b) / bins]
+            }
+        })
+        .collect();
+    let pad = 0.04 * (hi - lo);
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "Success vs anatomy difficulty (total centreline turning)",
@@ -364,18 +379,16 @@ pub fn difficulty(path: &Path, groups: &[(String, Vec<(f64, bool)>)]) -> Result<
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(lo..hi, -0.1f64..1.15)
+        .build_cartesian_2d((lo - pad)..(hi + pad), -0.1f64..1.15)
         .map_err(|e| err(&e))?;
     chart
         .configure_mesh()
         .x_desc("difficulty (turns of 360 degrees)")
-        .y_desc("success (points) / success rate (lines)")
+        .y_desc("success (points) / success rate per quartile (lines)")
         .label_style(("sans-serif", 12).into_font())
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(|e| err(&e))?;
-    let bins = 4usize;
-    let width = (hi - lo) / bins as f64;
     for (i, (name, pts)) in groups.iter().enumerate() {
         let col = CONTROLLER_COLOURS[i % CONTROLLER_COLOURS.len()];
         let off = 0.025 * i as f64;
@@ -386,16 +399,17 @@ pub fn difficulty(path: &Path, groups: &[(String, Vec<(f64, bool)>)]) -> Result<
             .map_err(|e| err(&e))?;
         let mut line = Vec::new();
         for b in 0..bins {
-            let (a, z) = (lo + b as f64 * width, lo + (b + 1) as f64 * width);
-            let inb: Vec<bool> = pts
+            let (a, z) = (edges[b], edges[b + 1]);
+            let inb: Vec<(f64, bool)> = pts
                 .iter()
                 .filter(|p| p.0 >= a && (p.0 < z || (b + 1 == bins && p.0 <= z)))
-                .map(|p| p.1)
+                .copied()
                 .collect();
             if !inb.is_empty() {
+                let n = inb.len() as f64;
                 line.push((
-                    0.5 * (a + z),
-                    inb.iter().filter(|&&s| s).count() as f64 / inb.len() as f64,
+                    inb.iter().map(|p| p.0).sum::<f64>() / n,
+                    inb.iter().filter(|p| p.1).count() as f64 / n,
                 ));
             }
         }
