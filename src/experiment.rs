@@ -1425,11 +1425,7 @@ pub fn run_trial(spec: &TrialSpec, scenario_dir: &Path, out: Option<&Path>) -> T
         anatomy: spec.anatomy,
         controller: spec.controller.name.to_string(),
         insertion: spec.scenario.controller.insertion_mode.as_str().to_string(),
-        tissue_model: match spec.scenario.twin.tissue.model {
-            WallModel::Rigid => "rigid",
-            WallModel::Compliant => "compliant",
-        }
-        .to_string(),
+        tissue_model: spec.scenario.twin.tissue.model.as_str().to_string(),
         energy_scale_j: spec.scenario.controller.mpc.energy_scale_j,
         trial: spec.trial,
         randomisation: spec.randomisation,

@@ -445,6 +445,16 @@ pub enum WallModel {
     Compliant,
 }
 
+impl WallModel {
+    /// The name used in scenarios and outputs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WallModel::Rigid => "rigid",
+            WallModel::Compliant => "compliant",
+        }
+    }
+}
+
 /// Mechanics of the colon (`[tissue]`): wall compliance and the tethers of its centreline.
 ///
 /// Stiffness and damping that scale with the colon's length are given per metre of centreline
