@@ -3,8 +3,9 @@
 //! For each task phantom (and the generated phantom held out of training,
 //! `tools/vden/heldout_phantom.toml`), the camera flies the seeded flythrough of
 //! [`endotwin_sim::dataset::centreline_poses`] with seeds that training never used
-//! ([`EVAL_SEED`]) and the scenario's own lights and material (what the controller sees). Per
-//! frame:
+//! ([`EVAL_SEED`]) and the scenario's own lights and material (what the controller sees).
+//! Apart from the tasks, the held-out anatomies: benchmark colons of a seed kept out of
+//! training and of every choice ([`HELDOUT_ANATOMY_SEED`]), in Task 3's scene. Per frame:
 //!
 //! * deep-region IoU between the estimated and the true deepest-5 % sets
 //!   ([`crate::metrics::deep_region_iou`]);
@@ -22,6 +23,8 @@ use anyhow::{Context, Result};
 use endotwin_controller::depth::DepthKind;
 use endotwin_controller::vden::{VdenConfig, VdenEstimator};
 use endotwin_controller::{roi, DepthEstimator, DepthMap};
+use endotwin_sim::anatomy::Anatomy;
+use endotwin_sim::config::WallModel;
 use endotwin_sim::phantom::Phantom;
 use endotwin_sim::render::Renderer;
 use endotwin_sim::rng::SimRng;
@@ -33,6 +36,15 @@ use crate::scenario::Scenario;
 /// Seed of the evaluation poses and sensor noise (training used 101 and 102, the Python
 /// held-out sets 901 and 902).
 pub const EVAL_SEED: u64 = 7001;
+
+/// Seed of the held-out anatomies ([`Anatomy::generate`]): never rendered for training nor used
+/// for any choice of the model or its training (training anatomies, if any, come from other
+/// seeds; `tools/vden/regenerate.sh`).
+pub const HELDOUT_ANATOMY_SEED: u64 = 9001;
+/// Held-out anatomies evaluated by default.
+pub const HELDOUT_ANATOMIES: usize = 8;
+/// Deep-region IoU goal on the held-out anatomies (issue 18: >= 90 %, AbsRel <= 0.10).
+pub const GOAL_HELDOUT_ANATOMY_IOU: f64 = 0.90;
 
 /// Goals of the issue: IoU per task, AbsRel, frames per second on 2 cores.
 pub const GOAL_IOU: f64 = 0.92;
@@ -73,6 +85,8 @@ pub struct EvalOptions {
     pub model: Option<PathBuf>,
     /// ONNX Runtime intra-op threads.
     pub threads: usize,
+    /// Held-out anatomies (of [`HELDOUT_ANATOMY_SEED`]); `frames` views are spread over them.
+    pub anatomies: usize,
 }
 
 impl Default for EvalOptions {
@@ -81,6 +95,7 @@ impl Default for EvalOptions {
             frames: 200,
             model: None,
             threads: 2,
+            anatomies: HELDOUT_ANATOMIES,
         }
     }
 }
@@ -131,6 +146,8 @@ pub struct DepthEval {
     pub seed: u64,
     /// Per task.
     pub tasks: Vec<TaskEval>,
+    /// The held-out anatomies, reported apart from the tasks (absent with `anatomies` 0).
+    pub heldout_anatomies: Option<TaskEval>,
     /// Goals (IoU per task, AbsRel, FPS).
     pub goals: serde_json::Value,
     /// Whether every goal was met.
@@ -190,6 +207,104 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
+/// Per-frame figures gathered over one or more phantoms.
+#[derive(Default)]
+struct Frames {
+    ious: Vec<f64>,
+    absrels: Vec<f64>,
+    deltas: Vec<f64>,
+    cerr: Vec<f64>,
+    depth_s: f64,
+    roi_s: f64,
+    mismatch: usize,
+    n: usize,
+}
+
+impl Frames {
+    /// Renders `frames` seeded views of one scenario's phantom (pose stream `pose_stream` of
+    /// [`EVAL_SEED`]) and adds `est`'s figures on them.
+    fn add_phantom(
+        &mut self,
+        label: &str,
+        s: &Scenario,
+        base_dir: &Path,
+        est: &mut dyn DepthEstimator,
+        frames: usize,
+        pose_stream: &str,
+    ) -> Result<String> {
+        let phantom = Phantom::from_config(&s.twin.phantom, base_dir)
+            .with_context(|| format!("loading the phantom of {label}"))?;
+        let root = SimRng::new(EVAL_SEED);
+        let mut pose_rng = root.fork(pose_stream);
+        let mut noise_rng = root.fork("camera.noise");
+        let poses = endotwin_sim::dataset::centreline_poses(&phantom, frames, Some(&mut pose_rng))?;
+        let mut renderer = Renderer::new(&phantom, &s.twin.camera, &s.twin.lights)?;
+        let params = &s.controller.roi;
+        let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.twin.camera.fps.max(1e-6));
+        for (i, pose) in poses.iter().enumerate() {
+            let f = renderer.render(
+                &pose.world_from_camera,
+                endotwin_hal::Stamp::new(i as u64 * period_ns, i as u64),
+                &mut noise_rng,
+            )?;
+            let t0 = Instant::now();
+            let d = est
+                .estimate(&f.frame)
+                .with_context(|| format!("{label} frame {i}"))?;
+            let t1 = Instant::now();
+            let roi_est = roi::extract(&d, params, None);
+            let t2 = Instant::now();
+            self.depth_s += (t1 - t0).as_secs_f64();
+            self.roi_s += (t2 - t1).as_secs_f64();
+            if let Some(iou) = deep_region_iou(&d, &f.depth_m, params.deep_fraction) {
+                self.ious.push(iou);
+            }
+            if let Some((a, dl)) = aligned_errors(&d.values, &f.depth_m) {
+                self.absrels.push(a);
+                self.deltas.push(dl);
+            }
+            let truth = DepthMap {
+                width: f.frame.width,
+                height: f.frame.height,
+                values: f.depth_m.clone(),
+                kind: DepthKind::MetricRay,
+            };
+            let roi_true = roi::extract(&truth, params, None);
+            match (&roi_est, &roi_true) {
+                (Some(a), Some(b)) => self.cerr.push(
+                    ((a.centroid[0] - b.centroid[0]).powi(2)
+                        + (a.centroid[1] - b.centroid[1]).powi(2))
+                    .sqrt(),
+                ),
+                (None, None) => {}
+                _ => self.mismatch += 1,
+            }
+        }
+        self.n += poses.len();
+        Ok(phantom.name.clone())
+    }
+
+    fn finish(self, task: &str, phantom: String, seen: bool) -> TaskEval {
+        let n = self.n;
+        TaskEval {
+            task: task.into(),
+            phantom,
+            phantom_seen_in_training: seen,
+            frames: n,
+            deep_iou: mean(&self.ious),
+            deep_iou_min: self.ious.iter().copied().fold(f64::INFINITY, f64::min),
+            abs_rel: mean(&self.absrels),
+            delta_1_25: mean(&self.deltas),
+            centroid_error_px: mean(&self.cerr),
+            centroid_error_px_p95: percentile(&mut self.cerr.clone(), 0.95),
+            roi_found_mismatch: self.mismatch,
+            fps: n as f64 / (self.depth_s + self.roi_s).max(1e-12),
+            depth_ms: 1e3 * self.depth_s / n.max(1) as f64,
+            roi_ms: 1e3 * self.roi_s / n.max(1) as f64,
+        }
+    }
+}
+
 /// Evaluates `est` on one scenario's phantom.
 pub fn eval_task(
     task: &str,
@@ -199,74 +314,40 @@ pub fn eval_task(
     est: &mut dyn DepthEstimator,
     opts: &EvalOptions,
 ) -> Result<TaskEval> {
-    let phantom = Phantom::from_config(&s.twin.phantom, base_dir)
-        .with_context(|| format!("loading the phantom of {task}"))?;
-    let root = SimRng::new(EVAL_SEED);
-    let mut pose_rng = root.fork("depth_eval.poses");
-    let mut noise_rng = root.fork("camera.noise");
-    let poses =
-        endotwin_sim::dataset::centreline_poses(&phantom, opts.frames, Some(&mut pose_rng))?;
-    let mut renderer = Renderer::new(&phantom, &s.twin.camera, &s.twin.lights)?;
-    let params = &s.controller.roi;
-    let (mut ious, mut absrels, mut deltas, mut cerr) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut depth_s, mut roi_s, mut mismatch) = (0.0, 0.0, 0usize);
-    let period_ns = endotwin_hal::Stamp::ns_from_seconds(1.0 / s.twin.camera.fps.max(1e-6));
-    for (i, pose) in poses.iter().enumerate() {
-        let f = renderer.render(
-            &pose.world_from_camera,
-            endotwin_hal::Stamp::new(i as u64 * period_ns, i as u64),
-            &mut noise_rng,
+    let mut f = Frames::default();
+    let name = f.add_phantom(task, s, base_dir, est, opts.frames, "depth_eval.poses")?;
+    Ok(f.finish(task, name, seen))
+}
+
+/// Evaluates `est` on the held-out anatomies: anatomies `0..count` of
+/// [`HELDOUT_ANATOMY_SEED`] on Task 3's camera, lights and material (the benchmark's scenes,
+/// `anatomy_scenario::anatomy_scenario`, rigid wall), `frames` views in all spread over them.
+pub fn eval_heldout_anatomies(
+    scenario_dir: &Path,
+    count: usize,
+    est: &mut dyn DepthEstimator,
+    frames: usize,
+) -> Result<TaskEval> {
+    let mut f = Frames::default();
+    let per = frames.div_ceil(count.max(1)).max(1);
+    for k in 0..count {
+        let a = Anatomy::generate(HELDOUT_ANATOMY_SEED, k)?;
+        let s =
+            crate::anatomy_scenario::anatomy_scenario(&a, scenario_dir, Some(WallModel::Rigid))?;
+        f.add_phantom(
+            &format!("held-out anatomy {k}"),
+            &s,
+            scenario_dir,
+            est,
+            per,
+            &format!("depth_eval.anatomy{k}.poses"),
         )?;
-        let t0 = Instant::now();
-        let d = est
-            .estimate(&f.frame)
-            .with_context(|| format!("{task} frame {i}"))?;
-        let t1 = Instant::now();
-        let roi_est = roi::extract(&d, params, None);
-        let t2 = Instant::now();
-        depth_s += (t1 - t0).as_secs_f64();
-        roi_s += (t2 - t1).as_secs_f64();
-        if let Some(iou) = deep_region_iou(&d, &f.depth_m, params.deep_fraction) {
-            ious.push(iou);
-        }
-        if let Some((a, dl)) = aligned_errors(&d.values, &f.depth_m) {
-            absrels.push(a);
-            deltas.push(dl);
-        }
-        let truth = DepthMap {
-            width: f.frame.width,
-            height: f.frame.height,
-            values: f.depth_m.clone(),
-            kind: DepthKind::MetricRay,
-        };
-        let roi_true = roi::extract(&truth, params, None);
-        match (&roi_est, &roi_true) {
-            (Some(a), Some(b)) => cerr.push(
-                ((a.centroid[0] - b.centroid[0]).powi(2) + (a.centroid[1] - b.centroid[1]).powi(2))
-                    .sqrt(),
-            ),
-            (None, None) => {}
-            _ => mismatch += 1,
-        }
     }
-    let n = poses.len();
-    Ok(TaskEval {
-        task: task.into(),
-        phantom: phantom.name.clone(),
-        phantom_seen_in_training: seen,
-        frames: n,
-        deep_iou: mean(&ious),
-        deep_iou_min: ious.iter().copied().fold(f64::INFINITY, f64::min),
-        abs_rel: mean(&absrels),
-        delta_1_25: mean(&deltas),
-        centroid_error_px: mean(&cerr),
-        centroid_error_px_p95: percentile(&mut cerr.clone(), 0.95),
-        roi_found_mismatch: mismatch,
-        fps: n as f64 / (depth_s + roi_s).max(1e-12),
-        depth_ms: 1e3 * depth_s / n.max(1) as f64,
-        roi_ms: 1e3 * roi_s / n.max(1) as f64,
-    })
+    Ok(f.finish(
+        "heldout_anatomies",
+        format!("anatomies 0..{count} of seed {HELDOUT_ANATOMY_SEED}"),
+        false,
+    ))
 }
 
 /// The scenario files of the evaluation: (task, file, phantom seen in training).
@@ -298,16 +379,31 @@ pub fn run(opts: &EvalOptions) -> Result<DepthEval> {
         let base = file.parent().unwrap_or(Path::new(".")).to_path_buf();
         tasks.push(eval_task(task, *seen, &s, &base, &mut est, opts)?);
     }
+    let heldout_anatomies = if opts.anatomies > 0 {
+        let dir = files[0].1.parent().unwrap_or(Path::new(".")).to_path_buf();
+        Some(eval_heldout_anatomies(
+            &dir,
+            opts.anatomies,
+            &mut est,
+            opts.frames,
+        )?)
+    } else {
+        None
+    };
     let goals_met = tasks
         .iter()
-        .all(|t| t.deep_iou >= GOAL_IOU && t.abs_rel <= GOAL_ABS_REL && t.fps >= GOAL_FPS);
+        .all(|t| t.deep_iou >= GOAL_IOU && t.abs_rel <= GOAL_ABS_REL && t.fps >= GOAL_FPS)
+        && heldout_anatomies.as_ref().is_none_or(|t| {
+            t.deep_iou >= GOAL_HELDOUT_ANATOMY_IOU && t.abs_rel <= GOAL_ABS_REL && t.fps >= GOAL_FPS
+        });
     Ok(DepthEval {
         depth_source: est.name().to_string(),
         model: cfg.model.clone(),
         threads: cfg.intra_threads,
         seed: EVAL_SEED,
         tasks,
-        goals: serde_json::json!({ "deep_iou_min_per_task": GOAL_IOU, "abs_rel_max": GOAL_ABS_REL, "fps_min": GOAL_FPS }),
+        heldout_anatomies,
+        goals: serde_json::json!({ "deep_iou_min_per_task": GOAL_IOU, "deep_iou_min_heldout_anatomies": GOAL_HELDOUT_ANATOMY_IOU, "abs_rel_max": GOAL_ABS_REL, "fps_min": GOAL_FPS }),
         goals_met,
     })
 }
@@ -325,7 +421,7 @@ impl DepthEval {
         out.push_str(
             "task             seen  frames  IoU     IoUmin  AbsRel  d<1.25  cerr_px  p95_px  FPS\n",
         );
-        for t in &self.tasks {
+        for t in self.tasks.iter().chain(&self.heldout_anatomies) {
             out.push_str(&format!(
                 "{:<16} {:<5} {:>6}  {:>5.1}%  {:>5.1}%  {:.3}   {:.3}   {:>6.2}   {:>6.2}  {:>5.1}\n",
                 t.task,
@@ -341,8 +437,9 @@ impl DepthEval {
             ));
         }
         out.push_str(&format!(
-            "goals (IoU >= {:.0} % every task, AbsRel <= {:.2}, >= {:.0} FPS): {}\n",
+            "goals (IoU >= {:.0} % every task, >= {:.0} % on the held-out anatomies, AbsRel <= {:.2}, >= {:.0} FPS): {}\n",
             100.0 * GOAL_IOU,
+            100.0 * GOAL_HELDOUT_ANATOMY_IOU,
             GOAL_ABS_REL,
             GOAL_FPS,
             if self.goals_met { "met" } else { "NOT met" }

@@ -37,7 +37,7 @@ use anyhow::{bail, Context, Result};
 use endotwin_controller::supervisor::Mode;
 use endotwin_controller::{ControlMethod, InsertionMode, Method};
 use endotwin_sim::anatomy::{Anatomy, AnatomyShape};
-use endotwin_sim::config::{PhantomConfig, WallModel};
+use endotwin_sim::config::WallModel;
 use endotwin_sim::rng::SimRng;
 use serde::{Deserialize, Serialize};
 
@@ -1341,24 +1341,22 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
     let mut specs = Vec::new();
     for case in &cases {
         let label = case.label();
-        let (file, task, anatomy) = match case {
+        let (base, task, anatomy) = match case {
             Case::Task(t) => (
-                opts.scenario_dir.join(format!("task{t}.toml")),
+                Scenario::load(&opts.scenario_dir.join(format!("task{t}.toml")))?,
                 Some(*t),
                 None,
             ),
-            Case::Anatomy(a) => (opts.scenario_dir.join("task3.toml"), None, Some(a.as_ref())),
+            Case::Anatomy(a) => (
+                crate::anatomy_scenario::anatomy_scenario(
+                    a,
+                    &opts.scenario_dir,
+                    opts.anatomy_tissue,
+                )?,
+                None,
+                Some(a.as_ref()),
+            ),
         };
-        let mut base = Scenario::load(&file)?;
-        if let Some(a) = anatomy {
-            base.twin.phantom = PhantomConfig::Generated(a.generator.clone());
-            if let Some(m) = opts.anatomy_tissue {
-                base.twin.tissue.model = m;
-            }
-            if base.twin.tissue.model == WallModel::Compliant {
-                base.twin.tissue.segments = a.tissue_segments();
-            }
-        }
         for trial in 0..opts.trials {
             let mut s = base.clone();
             let z = randomise(&mut s, opts.seed, &label, trial);
@@ -1883,6 +1881,7 @@ pub fn write_outputs(out: &Path, report: &ExperimentReport) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use endotwin_sim::config::PhantomConfig;
 
     fn trial(
         task: u32,
@@ -2237,6 +2236,19 @@ mod tests {
         );
         assert_ne!(an[0].scenario.twin.phantom, an[6].scenario.twin.phantom);
         assert_eq!(an[0].scenario.twin.tissue.model, WallModel::Rigid);
+        // The scope starts at the anus with its tip in the straight anal canal (within the
+        // start pose's +-10 mm), not 0.15 m in as in the tasks, where the straight shaft would
+        // cross the wall of the anorectal bend.
+        for t in &an {
+            let g = Anatomy::generate(opts.seed, t.case[8..].parse().unwrap()).unwrap();
+            let start = t.scenario.twin.endoscope.initial_insertion_m;
+            assert!(
+                start <= g.shape.anal_canal_straight_m + 0.005 + 1e-9,
+                "{}: starts {start} m in, the canal is straight for {} m",
+                t.case,
+                g.shape.anal_canal_straight_m
+            );
+        }
         // On the compliant colon each anatomy carries its own segments, the tasks keep theirs.
         let soft = plan(&ExperimentOptions {
             anatomy_tissue: Some(WallModel::Compliant),

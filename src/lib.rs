@@ -15,7 +15,8 @@
 //! * [`env`]: a steppable twin (reset / step) for the Python package's Gymnasium environment.
 //! * [`robot`], [`robot_config`]: the physical robot's session (`endotwin robot`).
 //! * [`record`]: rerun recordings (`--rrd`) and [`record_twin`], the twin's side of them.
-//! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7.
+//! * [`experiment`]: the paper's Table I over seeded, randomised trials; [`plots`]: its Fig. 7;
+//!   [`anatomy_scenario`]: the scenario of one randomised anatomy.
 //! * [`loop_profile`]: where the closed loop's wall time goes (`endotwin bench loop`).
 //! * [`depth_eval`]: VDEN against the renderer's truth on held-out views (`endotwin depth-eval`).
 //! * [`faults`]: fault injection (`[faults]`) as a wrapper around any plant.
@@ -29,6 +30,7 @@
 #[macro_use]
 pub mod field_docs;
 
+pub mod anatomy_scenario;
 pub mod bench;
 pub mod blind;
 pub mod data;

@@ -39,6 +39,15 @@ enum TissueArg {
     Compliant,
 }
 
+impl TissueArg {
+    fn model(self) -> endotwin_sim::config::WallModel {
+        match self {
+            TissueArg::Rigid => endotwin_sim::config::WallModel::Rigid,
+            TissueArg::Compliant => endotwin_sim::config::WallModel::Compliant,
+        }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum DepthArg {
     /// The VDEN network (ONNX Runtime).
@@ -119,6 +128,11 @@ enum PhantomCmd {
     /// radius profile, the narrowest point against the scope's diameter and the tightest bend.
     /// Exits 0 when the mesh is usable, 1 when the importer refuses it.
     Check(PhantomCheckArgs),
+    /// Write the scenario of one of the benchmark's randomised anatomies (`endotwin experiment
+    /// --anatomies`), to run, render or check on its own: Task 3's scope and settings with the
+    /// anatomy's phantom, its scope start in the anal canal and, on the compliant colon, its
+    /// segments.
+    Anatomy(PhantomAnatomyArgs),
 }
 
 #[derive(Subcommand)]
@@ -380,6 +394,10 @@ struct DepthEvalArgs {
     /// ONNX Runtime intra-op threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Held-out anatomies (seed 9001, never trained on), reported apart; --frames views are
+    /// spread over them. 0 leaves them out.
+    #[arg(long, default_value_t = endotwin::depth_eval::HELDOUT_ANATOMIES)]
+    anatomies: usize,
 }
 
 #[derive(Args)]
@@ -403,6 +421,25 @@ struct PhantomExportArgs {
     /// The scenario file.
     scenario: PathBuf,
     /// Output OBJ file; the centreline goes to the same name with `.centreline.csv`.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct PhantomAnatomyArgs {
+    /// The anatomy's index (as `anatomyNN` in the benchmark's outputs).
+    #[arg(long)]
+    index: usize,
+    /// The seed the anatomies are drawn from (`endotwin experiment --seed`).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// The anatomy's wall (default: `task3.toml`'s).
+    #[arg(long, value_enum)]
+    tissue: Option<TissueArg>,
+    /// Folder with task3.toml (default: the repository's).
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios"))]
+    scenarios: PathBuf,
+    /// The scenario file to write.
     #[arg(long)]
     out: PathBuf,
 }
@@ -483,6 +520,7 @@ fn dispatch(cli: Cli) -> Result<ExitCode> {
         Command::Render(args) => render(args),
         Command::Phantom(PhantomCmd::Export(args)) => phantom_export(args),
         Command::Phantom(PhantomCmd::Check(args)) => phantom_check(args),
+        Command::Phantom(PhantomCmd::Anatomy(args)) => phantom_anatomy(args),
         Command::Emulate(args) => emulate(args),
         Command::Robot(args) => robot(args),
         Command::DepthEval(args) => depth_eval(args),
@@ -663,10 +701,7 @@ fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
         time_limit_s,
         energy_scale_j,
         insertion_mode,
-        anatomy_tissue: anatomy_tissue.map(|t| match t {
-            TissueArg::Rigid => endotwin_sim::config::WallModel::Rigid,
-            TissueArg::Compliant => endotwin_sim::config::WallModel::Compliant,
-        }),
+        anatomy_tissue: anatomy_tissue.map(TissueArg::model),
         progress: true,
     };
     let report = endotwin::experiment::run(&opts)?;
@@ -882,6 +917,44 @@ fn phantom_export(args: PhantomExportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn phantom_anatomy(args: PhantomAnatomyArgs) -> Result<ExitCode> {
+    let PhantomAnatomyArgs {
+        index,
+        seed,
+        tissue,
+        scenarios,
+        out,
+    } = args;
+    let a = endotwin_sim::anatomy::Anatomy::generate(seed, index)?;
+    let s =
+        endotwin::anatomy_scenario::anatomy_scenario(&a, &scenarios, tissue.map(TissueArg::model))?;
+    let sh = &a.shape;
+    let text = format!(
+        "# Randomised anatomy {index} of seed {seed} (endotwin phantom anatomy; sim/src/anatomy.rs),\n\
+         # on {}'s scope and settings. Measured: {:.3} m long, anal canal {:.0} mm (straight {:.0} mm),\n\
+         # anorectal angle {:.0} deg, sigmoid {:.3} m, transverse {:.3} m, tightest bend {:.2} lumen radii,\n\
+         # total turning {:.2} turns; {} draw(s).\n{}",
+        scenarios.join("task3.toml").display(),
+        sh.total_length_m,
+        sh.anal_canal_length_m * 1e3,
+        sh.anal_canal_straight_m * 1e3,
+        sh.anorectal_angle_deg,
+        sh.sigmoid_length_m,
+        sh.transverse_length_m,
+        sh.min_bend_over_radius,
+        sh.turning_turns,
+        a.attempts,
+        s.to_toml()
+    );
+    std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "wrote {} (anatomy {index} of seed {seed}, {} wall)",
+        out.display(),
+        s.twin.tissue.model.as_str()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 fn phantom_check(args: PhantomCheckArgs) -> Result<ExitCode> {
     let PhantomCheckArgs {
         mesh,
@@ -1029,11 +1102,13 @@ fn depth_eval(args: DepthEvalArgs) -> Result<ExitCode> {
         frames,
         model,
         threads,
+        anatomies,
     } = args;
     let r = endotwin::depth_eval::run(&endotwin::depth_eval::EvalOptions {
         frames,
         model,
         threads,
+        anatomies,
     })?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);

@@ -181,6 +181,7 @@ pub fn trace_record(r: &StepRecord<'_>, truth: &endotwin_sim::truth::ScopeTruth)
         wall_displacement_max_m: truth.tissue.as_ref().map(|t| t.max_wall_displacement_m),
         loops: endotwin_controller::loops::find_loops(&truth.joint_points_m, &loop_params).len(),
         turning_rad: endotwin_controller::loops::turning_angle_rad(&truth.joint_points_m),
+        contact_behind_tip_m: truth.strongest_contact_behind_tip_m(),
         ..crate::trace::loop_record(r)
     }
 }

@@ -5,8 +5,9 @@
 use std::collections::HashMap;
 
 use endotwin_sim::anatomy::{
-    Anatomy, Segment, ASCENDING_LENGTH_M, CAECUM_LENGTH_M, DESCENDING_LENGTH_M, DIAMETER_M,
-    FOLD_DEPTH_M, FOLD_SPACING_M, MIN_BEND_OVER_RADIUS, RECTUM_LENGTH_M, SIGMOID_LENGTH_M,
+    Anatomy, Segment, ANAL_CANAL_LENGTH_M, ANORECTAL_ANGLE_DEG, ASCENDING_LENGTH_M,
+    CAECUM_LENGTH_M, DESCENDING_LENGTH_M, DIAMETER_M, FOLD_DEPTH_M, FOLD_SPACING_M,
+    MIN_BEND_OVER_RADIUS, MIN_CANAL_STRAIGHT_M, RECTUM_LENGTH_M, SIGMOID_LENGTH_M,
     SIGMOID_REDUNDANCY, SPLENIC_HEIGHT_M, TOTAL_LENGTH_M, TRANSVERSE_LENGTH_M, TRANSVERSE_SAG_M,
 };
 use endotwin_sim::config::Material;
@@ -26,6 +27,12 @@ fn anatomies_stay_within_their_cited_ranges_and_vary() {
         let s = &a.shape;
         for (name, v, r) in [
             ("total", s.total_length_m, TOTAL_LENGTH_M),
+            ("anal canal", s.anal_canal_length_m, ANAL_CANAL_LENGTH_M),
+            (
+                "anorectal angle",
+                s.anorectal_angle_deg,
+                ANORECTAL_ANGLE_DEG,
+            ),
             ("rectum", s.rectum_length_m, RECTUM_LENGTH_M),
             ("sigmoid", s.sigmoid_length_m, SIGMOID_LENGTH_M),
             ("redundancy", s.sigmoid_redundancy, SIGMOID_REDUNDANCY),
@@ -48,21 +55,38 @@ fn anatomies_stay_within_their_cited_ranges_and_vary() {
         }
         assert!(s.min_bend_over_radius >= MIN_BEND_OVER_RADIUS, "{s:?}");
         assert!(s.turning_turns > 1.0, "a colon turns more than once: {s:?}");
+        // The way in: a straight anal canal on the entry axis, long enough for the tip to
+        // start in, then the anorectal bend before the rectum (issue 18: within 60-85 mm of
+        // the anus on CT colonography), which the measured angle says turns posteriorly.
+        assert!(
+            s.anal_canal_straight_m >= MIN_CANAL_STRAIGHT_M - 0.002
+                && s.anal_canal_straight_m < s.anal_canal_length_m,
+            "{s:?}"
+        );
+        let after = a
+            .generator
+            .centreline
+            .iter()
+            .find(|p| p[2] > s.anal_canal_length_m + 0.01)
+            .expect("a point past the junction");
+        assert!(after[1] < -0.005, "the rectum turns posteriorly: {after:?}");
         // Segments tile the centreline in order with their own diameter and mobility.
-        assert_eq!(a.segments.len(), 8);
+        assert_eq!(a.segments.len(), 9);
         assert_eq!(a.segments[0].s_start_m, 0.0);
         for w in a.segments.windows(2) {
             assert_eq!(w[0].s_end_m, w[1].s_start_m);
             assert!(w[0].s_end_m > w[0].s_start_m);
         }
         for g in &a.segments {
-            assert!(
-                g.segment.diameter_range().contains(g.diameter_m)
-                    && DIAMETER_M.contains(g.diameter_m)
-            );
+            assert!(g.segment.diameter_range().contains(g.diameter_m));
+            // The colon's lumen within the distended range at CTC; the canal is narrower.
+            if g.segment != Segment::AnalCanal {
+                assert!(DIAMETER_M.contains(g.diameter_m), "{g:?}");
+            }
             assert!(g.segment.mobility_range().contains(g.mobility_m));
         }
-        assert_eq!(a.segment_at(0.01), Segment::Rectum);
+        assert_eq!(a.segment_at(0.01), Segment::AnalCanal);
+        assert_eq!(a.segment_at(s.anal_canal_length_m + 0.02), Segment::Rectum);
         assert_eq!(a.segment_at(s.total_length_m - 0.01), Segment::Caecum);
         totals.push(s.total_length_m);
     }
@@ -177,11 +201,37 @@ fn an_anatomys_mesentery_mobility_sets_its_compliant_colons_tethers() {
             // The mesenteric segments are the mobile ones, the retroperitoneal nearly fixed.
             match seg.segment {
                 Segment::Sigmoid | Segment::Transverse => assert!(k < 1000.0, "{ts:?}"),
-                Segment::Rectum | Segment::Descending | Segment::Ascending => {
+                Segment::AnalCanal | Segment::Rectum | Segment::Descending | Segment::Ascending => {
                     assert!(k > 1000.0, "{ts:?}")
                 }
                 _ => {}
             }
         }
     }
+}
+
+#[test]
+fn an_anatomys_scenario_round_trips_through_toml_with_its_own_phantom_and_start() {
+    use endotwin::anatomy_scenario::anatomy_scenario;
+    use endotwin::scenario::Scenario;
+    use endotwin_sim::config::{PhantomConfig, WallModel};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let a = Anatomy::generate(1, 2).expect("an anatomy");
+    let s = anatomy_scenario(&a, &dir, Some(WallModel::Compliant)).expect("its scenario");
+    assert_eq!(s.name, "anatomy02");
+    assert_eq!(
+        s.twin.phantom,
+        PhantomConfig::Generated(a.generator.clone())
+    );
+    assert_eq!(s.twin.tissue.segments, a.tissue_segments());
+    // The scope starts in the straight anal canal, short of the anorectal bend.
+    let start = s.twin.endoscope.initial_insertion_m;
+    assert!(
+        start >= 0.0 && start < a.shape.anal_canal_straight_m,
+        "{start}"
+    );
+    // What `endotwin phantom anatomy` writes is a scenario file that loads as the same.
+    let back = Scenario::from_toml(&s.to_toml(), std::path::Path::new("anatomy02.toml"))
+        .expect("parses back");
+    assert_eq!(back, s);
 }

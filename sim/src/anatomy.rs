@@ -3,12 +3,17 @@
 //! [`Anatomy::generate`] draws one colon from the anatomical variability reported for adults
 //! (CT colonography where it was measured, anatomy texts otherwise) and lays it out as a
 //! [`GeneratorConfig`] centreline with a radius profile and haustral folds, plus the segment
-//! labels by arc length (rectum .. caecum) and each segment's mesentery mobility for the
+//! labels by arc length (anal canal .. caecum) and each segment's mesentery mobility for the
 //! compliant colon.
 //!
-//! Frame (as the built-in phantoms): the anal verge at the origin, the rectum along +z
-//! (cranial), gravity along -y (the patient supine, +y anterior), the patient's left at -x
-//! (descending colon) and right at +x (ascending colon).
+//! Frame (as the built-in phantoms): the anal verge at the origin, the anal canal along +z
+//! (the guide's axis; the body's cranial direction), gravity along -y (the patient supine, +y
+//! anterior), the patient's left at -x (descending colon) and right at +x (ascending colon).
+//!
+//! **The way in.** The scope starts at the anus: the straight anal canal on the entry axis,
+//! the anorectal junction turning the rectum posteriorly by 180 degrees less the drawn
+//! anorectal angle, a sacral curve turning it back to run cranially, then the rectosigmoid
+//! ([`Anatomy::initial_insertion_m`] keeps the scope's start in the straight canal).
 //!
 //! Every range below names its source. Where the literature gives a mean +- SD, the range is
 //! the mean +- 2 SD or the reported range; ranges marked "uncertain" are the author's reading of
@@ -78,6 +83,29 @@ pub const TOTAL_LENGTH_M: Range = Range::new(
     1.96,
     "Utano 2022 (CTC, range 109.7-195.9 cm); Khashab 2009 mean 189.5 cm",
 );
+/// Anal canal 2.5..5 cm, from the anal verge to the anorectal ring at the levator ani (Barleben
+/// A, Mills S, "Anorectal anatomy and physiology", Surg Clin North Am 90:1-15 (2010)).
+pub const ANAL_CANAL_LENGTH_M: Range = Range::new(0.025, 0.05, "Barleben & Mills 2010 (2.5-5 cm)");
+/// Anorectal angle at rest (interior, between the anal canal's axis and the rectum's):
+/// 104.5 +- 10.3 degrees in 69 continent adults at defecography (Int J Colorectal Dis 14:131-135
+/// (1999), doi 10.1007/s003840050198); mean +- 2 SD. (82..149 degrees in 29 young volunteers,
+/// J Korean Radiol Soc 31:719 (1994).)
+pub const ANORECTAL_ANGLE_DEG: Range = Range::new(
+    84.0,
+    125.0,
+    "defecography, 104.5 +- 10.3 deg at rest (doi 10.1007/s003840050198), mean +- 2 SD",
+);
+/// Lumen diameter of the anal canal with the scope in it, 20..25 mm (uncertain: the canal is
+/// closed at rest and opens around the instrument; a 13 mm colonoscope in a guide of 17 mm
+/// needs at least that).
+pub const ANAL_CANAL_DIAMETER_M: Range = Range::new(
+    0.020,
+    0.025,
+    "uncertain (closed at rest; distended around the scope)",
+);
+/// Straight anal canal kept before the anorectal fillet starts, m: the scope's tip starts in it
+/// on the guide's axis (a fillet that would eat into it is shrunk).
+pub const MIN_CANAL_STRAIGHT_M: f64 = 0.015;
 /// Rectum 12..15 cm (Gray's Anatomy, 41st ed., ch. 66), to 18 cm including the rectosigmoid
 /// junction (uncertain upper bound).
 pub const RECTUM_LENGTH_M: Range = Range::new(
@@ -189,11 +217,34 @@ pub const SIGMOID_BEND_OVER_RADIUS: Range = Range::new(1.5, 3.0, "uncertain");
 /// Fillet radius of the transverse colon's sag corners over the lumen radius (uncertain: the
 /// hanging transverse colon curves gently).
 pub const SAG_BEND_OVER_RADIUS: Range = Range::new(2.0, 4.0, "uncertain");
+/// Fillet radius of the anorectal junction over the rectum's radius (uncertain: the
+/// puborectalis sling makes it a kink in vivo, which the rigid mesh cannot hold; the lower
+/// bound is the mesh's limit, as for the flexures).
+pub const ANORECTAL_BEND_OVER_RADIUS: Range = Range::new(
+    1.25,
+    2.0,
+    "uncertain (a kink in vivo; lower bound = the rigid mesh's limit)",
+);
+/// Radius of the sacral curve, where the rectum, lying in the sacral hollow, turns from the
+/// anorectal junction back to run cranially, m. Derived: the sacrum of a post-mortem CT study
+/// of 29 adults (Korean population, 3-D reconstructions) has a median length of 118.6 mm and a
+/// curvature index of 0.92, which for a circular arc (index = chord / arc) is a radius of about
+/// 85 mm over about 80 degrees; the spread is uncertain. (A first layout drew 1.5-3 rectal
+/// radii, 26-75 mm, a guess: the tip then met the wall of the rectum's S-bend in about half the
+/// trials, docs/benchmark.md.)
+pub const SACRAL_CURVE_RADIUS_M: Range = Range::new(
+    0.06,
+    0.11,
+    "derived from a PMCT sacrum (median length 118.6 mm, curvature index 0.92): R ~ 85 mm; spread uncertain",
+);
 
 /// A segment of the colon.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Segment {
+    /// Anal canal, from the anal verge to the anorectal junction (held by the sphincters and
+    /// the levator ani, fixed).
+    AnalCanal,
     /// Rectum (extraperitoneal, fixed).
     Rectum,
     /// Sigmoid colon (long mesentery, mobile; where loops form).
@@ -214,7 +265,8 @@ pub enum Segment {
 
 impl Segment {
     /// All segments, anal verge first.
-    pub const ALL: [Segment; 8] = [
+    pub const ALL: [Segment; 9] = [
+        Segment::AnalCanal,
         Segment::Rectum,
         Segment::Sigmoid,
         Segment::Descending,
@@ -229,6 +281,7 @@ impl Segment {
     /// ordered as Horton and Fishman: caecum widest, sigmoid narrowest).
     pub fn diameter_range(self) -> Range {
         let (lo, hi) = match self {
+            Segment::AnalCanal => return ANAL_CANAL_DIAMETER_M,
             Segment::Rectum => (0.035, 0.050),
             Segment::Sigmoid => (0.030, 0.045),
             Segment::Descending => (0.030, 0.050),
@@ -246,6 +299,7 @@ impl Segment {
     /// a mesentery several centimetres long, Gray's; the caecum is mobile in a minority).
     pub fn mobility_range(self) -> Range {
         let (lo, hi) = match self {
+            Segment::AnalCanal => (0.0, 0.0),
             Segment::Rectum => (0.0, 0.005),
             Segment::Sigmoid => (0.04, 0.12),
             Segment::Descending | Segment::Ascending => (0.0, 0.01),
@@ -259,6 +313,7 @@ impl Segment {
     /// The kebab-case name.
     pub fn name(self) -> &'static str {
         match self {
+            Segment::AnalCanal => "anal-canal",
             Segment::Rectum => "rectum",
             Segment::Sigmoid => "sigmoid",
             Segment::Descending => "descending",
@@ -298,7 +353,14 @@ pub struct SegmentSpan {
 pub struct AnatomyShape {
     /// Centreline length, anal verge to the caecal pole, m.
     pub total_length_m: f64,
-    /// Rectum length, m.
+    /// Anal canal, from the verge to the anorectal junction (the bend's midpoint), m.
+    pub anal_canal_length_m: f64,
+    /// Straight anal canal on the entry axis before the anorectal bend starts, m.
+    pub anal_canal_straight_m: f64,
+    /// Interior anorectal angle: between the entry axis and the rectum's direction after the
+    /// anorectal bend, degrees.
+    pub anorectal_angle_deg: f64,
+    /// Rectum length, anorectal junction to the rectosigmoid, m.
     pub rectum_length_m: f64,
     /// Sigmoid length, m.
     pub sigmoid_length_m: f64,
@@ -429,6 +491,12 @@ fn arc_lengths(p: &[P3]) -> Vec<f64> {
 
 /// The drawn (target) parameters of one anatomy.
 struct Draw {
+    /// Anal canal, verge to the anorectal junction, m.
+    canal: f64,
+    /// Interior anorectal angle, degrees.
+    anorectal_angle: f64,
+    /// Straight rectum between the anorectal and the sacral fillets, m.
+    sacral_straight: f64,
     rectum: f64,
     sigmoid: f64,
     descending: f64,
@@ -446,11 +514,12 @@ struct Draw {
     /// Anterior offset of the sigmoid loop, m.
     sigmoid_y: f64,
     anterior: f64,
-    diameters: [f64; 8],
-    mobility: [f64; 8],
-    /// Fillet radii over the lumen radius: rectosigmoid, three sigmoid corners,
-    /// sigmoid-descending, splenic, two sag corners, hepatic.
-    bend: [f64; 9],
+    diameters: [f64; 9],
+    mobility: [f64; 9],
+    /// Fillet radii over the lumen radius (the sacral curve's in metres): anorectal, sacral,
+    /// rectosigmoid, three sigmoid corners, sigmoid-descending, splenic, two sag corners,
+    /// hepatic.
+    bend: [f64; 11],
     folds: FoldConfig,
 }
 
@@ -557,22 +626,66 @@ fn fillet_path(w: &[P3], radius: &mut [f64], ds: f64) -> (Vec<P3>, Vec<f64>, Vec
     (pts, s_mid, arc_len)
 }
 
-/// The laid-out centreline of a draw: samples, the arc lengths of the 9 segment boundaries
-/// (verge, rectosigmoid, sigmoid-descending, splenic flexure start and end, hepatic flexure
-/// start and end, caecum, caecal pole) along the fillet path, and the fillet radii used.
+/// The laid-out centreline of a draw: samples, the arc lengths of the 10 segment boundaries
+/// (verge, anorectal junction, rectosigmoid, sigmoid-descending, splenic flexure start and
+/// end, hepatic flexure start and end, caecum, caecal pole) along the fillet path, the fillet
+/// radii used and the lumen radius at each corner.
 struct Layout {
     ctrl: Vec<P3>,
-    bounds_s: [f64; 9],
+    bounds_s: [f64; 10],
     radii: Vec<f64>,
     lumen_r: Vec<f64>,
 }
 
+/// The anorectal corner of a draw: the fillet radius (over the rectum's radius, shrunk so
+/// that the canal keeps [`MIN_CANAL_STRAIGHT_M`] of straight before the bend) and the height
+/// of the corner point on the entry axis that puts the bend's midpoint (the anorectal
+/// junction) at the drawn canal length. `None` when the shrunk fillet is under the mesh's
+/// limit.
+fn anorectal_corner(d: &Draw) -> Option<(f64, f64)> {
+    let r_rect = 0.5 * d.diameters[1];
+    let turn = (180.0 - d.anorectal_angle).to_radians();
+    let cap = (d.canal - MIN_CANAL_STRAIGHT_M) / (0.5 * turn);
+    let radius = (d.bend[0] * r_rect).min(cap);
+    if radius < ANORECTAL_BEND_OVER_RADIUS.lo * r_rect {
+        return None;
+    }
+    let z = d.canal + radius * (0.5 * turn).tan() - radius * 0.5 * turn;
+    Some((radius, z))
+}
+
 /// Lays out the draw with sigmoid loop height `h` (its redundancy) and transverse sag `sag`
-/// below the flexures' exits; `dz_splenic` and `dz_caecum` move the splenic flexure and the
-/// caecal pole so that the descending and ascending colon get their drawn lengths.
-fn layout(d: &Draw, h: f64, sag: f64, dz_splenic: f64, dz_caecum: f64, ds: f64) -> Layout {
+/// below the flexures' exits; `dz_rectum`, `dz_splenic` and `dz_caecum` move the
+/// rectosigmoid, the splenic flexure and the caecal pole so that the rectum and the
+/// descending and ascending colon get their drawn lengths.
+///
+/// The way in: the anal canal lies on the entry axis (+z, the guide's axis) and turns at the
+/// anorectal junction towards the sacrum (-y, posterior), by 180 degrees less the anorectal
+/// angle; the rectum then curves back along the sacral hollow to run cranially up to the
+/// rectosigmoid (Barleben and Mills 2010).
+#[allow(clippy::too_many_arguments)]
+fn layout(
+    d: &Draw,
+    h: f64,
+    sag: f64,
+    dz_rectum: f64,
+    dz_splenic: f64,
+    dz_caecum: f64,
+    ds: f64,
+) -> Layout {
     let r = |i: usize| 0.5 * d.diameters[i];
-    let zr = d.rectum;
+    let (r_ar, z_ar) =
+        anorectal_corner(d).unwrap_or((ANORECTAL_BEND_OVER_RADIUS.lo * r(1), d.canal));
+    let turn = (180.0 - d.anorectal_angle).to_radians();
+    // The posterior leg between the anorectal and the sacral corner holds both fillets and
+    // `sacral_straight` of straight rectum. The canal's axis stands for the body's long axis
+    // (in vivo it points towards the umbilicus, tilted anteriorly from it: not modelled).
+    let r_sc = d.bend[1];
+    let leg_len = r_ar * (0.5 * turn).tan() + r_sc * (0.5 * turn).tan() + d.sacral_straight;
+    let c_ar = [0.0, 0.0, z_ar];
+    let c_sc = [0.0, -leg_len * turn.sin(), z_ar + leg_len * turn.cos()];
+    let y_r = c_sc[1];
+    let zr = z_ar + d.rectum + dz_rectum;
     let z_sd = zr + d.sigmoid_rise;
     let (xl, xr, y) = (-d.left_x, d.right_x, d.anterior);
     let (ts, th) = (d.splenic_angle.to_radians(), d.hepatic_angle.to_radians());
@@ -582,7 +695,7 @@ fn layout(d: &Draw, h: f64, sag: f64, dz_splenic: f64, dz_caecum: f64, ds: f64) 
     let ch = [xr, 0.5 * y, z_h];
     // The flexure's exit leg, long enough for its fillet plus 3 cm, at the drawn interior
     // angle to the vertical colon.
-    let (rfs, rfh) = (d.bend[5] * r(3), d.bend[8] * r(5));
+    let (rfs, rfh) = (d.bend[7] * r(4), d.bend[10] * r(6));
     let ls = rfs * (0.5 * (std::f64::consts::PI - ts)).tan() + 0.03;
     let lh = rfh * (0.5 * (std::f64::consts::PI - th)).tan() + 0.03;
     let mut es = add(cs, [ls * ts.sin(), 0.0, -ls * ts.cos()]);
@@ -596,7 +709,9 @@ fn layout(d: &Draw, h: f64, sag: f64, dz_splenic: f64, dz_caecum: f64, ds: f64) 
     let sy = d.sigmoid_y;
     let w: Vec<P3> = vec![
         [0.0, 0.0, 0.0],
-        [0.0, 0.0, zr],
+        c_ar,
+        c_sc,
+        [0.0, y_r, zr],
         [d.sigmoid_x, sy, zr + h],
         [xl + 0.05, sy, zr + h],
         [xl + 0.06, 0.6 * sy, z_sd - 0.03],
@@ -609,47 +724,53 @@ fn layout(d: &Draw, h: f64, sag: f64, dz_splenic: f64, dz_caecum: f64, ds: f64) 
         ch,
         [xr, 0.0, z_h - d.ascending - d.caecum + dz_caecum],
     ];
-    // Lumen radius at each corner (the segment it lies in).
+    // Lumen radius at each corner (the segment it lies in; the anorectal corner takes the
+    // rectum's, the wider side of the junction).
     let lumen_r = vec![
         r(0),
-        r(0),
         r(1),
         r(1),
         r(1),
-        r(1),
-        r(3),
-        r(4),
-        r(4),
-        r(4),
+        r(2),
+        r(2),
+        r(2),
+        r(2),
         r(4),
         r(5),
-        r(7),
+        r(5),
+        r(5),
+        r(5),
+        r(6),
+        r(8),
     ];
     let mut radii = vec![
         0.0,
-        d.bend[0] * r(0),
-        d.bend[1] * r(1),
+        r_ar,
+        r_sc,
         d.bend[2] * r(1),
-        d.bend[3] * r(1),
-        d.bend[4] * r(1),
+        d.bend[3] * r(2),
+        d.bend[4] * r(2),
+        d.bend[5] * r(2),
+        d.bend[6] * r(2),
         rfs,
-        d.bend[6] * r(4),
-        d.bend[7] * r(4),
-        d.bend[6] * r(4),
-        d.bend[7] * r(4),
+        d.bend[8] * r(5),
+        d.bend[9] * r(5),
+        d.bend[8] * r(5),
+        d.bend[9] * r(5),
         rfh,
         0.0,
     ];
     let (ctrl, mid, arc) = fillet_path(&w, &mut radii, ds);
-    let total = mid[12];
+    let total = mid[14];
     let bounds_s = [
         0.0,
         mid[1],
-        mid[5],
-        mid[6] - 0.5 * arc[6] - FLEXURE_MARGIN_M,
-        mid[6] + 0.5 * arc[6] + FLEXURE_MARGIN_M,
-        mid[11] - 0.5 * arc[11] - FLEXURE_MARGIN_M,
-        mid[11] + 0.5 * arc[11] + FLEXURE_MARGIN_M,
+        mid[3],
+        mid[7],
+        mid[8] - 0.5 * arc[8] - FLEXURE_MARGIN_M,
+        mid[8] + 0.5 * arc[8] + FLEXURE_MARGIN_M,
+        mid[13] - 0.5 * arc[13] - FLEXURE_MARGIN_M,
+        mid[13] + 0.5 * arc[13] + FLEXURE_MARGIN_M,
         total - d.caecum,
         total,
     ];
@@ -666,21 +787,23 @@ fn layout(d: &Draw, h: f64, sag: f64, dz_splenic: f64, dz_caecum: f64, ds: f64) 
 /// out at the sample spacing.
 fn solve(d: &Draw) -> Layout {
     let coarse = 0.05;
-    let (mut h, mut sag, mut dz_s, mut dz_c) = (0.1, 0.05, 0.0, 0.0);
+    let (mut h, mut sag) = (0.1, 0.05);
+    let (mut dz_r, mut dz_s, mut dz_c) = (0.0, 0.0, 0.0);
     for _ in 0..4 {
         h = bisect(0.02, 0.4, d.sigmoid, |v| {
-            let b = layout(d, v, sag, dz_s, dz_c, coarse).bounds_s;
-            b[2] - b[1]
+            let b = layout(d, v, sag, dz_r, dz_s, dz_c, coarse).bounds_s;
+            b[3] - b[2]
         });
         sag = bisect(0.0, 0.4, d.transverse, |v| {
-            let b = layout(d, h, v, dz_s, dz_c, coarse).bounds_s;
-            b[5] - b[4]
+            let b = layout(d, h, v, dz_r, dz_s, dz_c, coarse).bounds_s;
+            b[6] - b[5]
         });
-        let b = layout(d, h, sag, dz_s, dz_c, coarse).bounds_s;
-        dz_s += d.descending - (b[3] - b[2]);
-        dz_c += d.ascending - (b[7] - b[6]);
+        let b = layout(d, h, sag, dz_r, dz_s, dz_c, coarse).bounds_s;
+        dz_r += d.rectum - (b[2] - b[1]);
+        dz_s += d.descending - (b[4] - b[3]);
+        dz_c += d.ascending - (b[8] - b[7]);
     }
-    layout(d, h, sag, dz_s, dz_c, SAMPLE_M)
+    layout(d, h, sag, dz_r, dz_s, dz_c, SAMPLE_M)
 }
 
 fn measure(ctrl: &[P3]) -> (Vec<P3>, Vec<f64>, Vec<usize>) {
@@ -731,13 +854,17 @@ impl Anatomy {
     }
 
     fn try_draw(rng: &mut SimRng, index: usize) -> Result<Anatomy, String> {
-        let mut diameters = [0.0; 8];
-        let mut mobility = [0.0; 8];
+        let mut diameters = [0.0; 9];
+        let mut mobility = [0.0; 9];
         for (i, seg) in Segment::ALL.iter().enumerate() {
             diameters[i] = seg.diameter_range().draw(rng);
             mobility[i] = seg.mobility_range().draw(rng);
         }
         let d = Draw {
+            canal: ANAL_CANAL_LENGTH_M.draw(rng),
+            anorectal_angle: ANORECTAL_ANGLE_DEG.draw(rng),
+            // Straight rectum in the sacral hollow between its two bends, 0..1 cm (uncertain).
+            sacral_straight: rng.range(0.0, 0.01),
             rectum: RECTUM_LENGTH_M.draw(rng),
             sigmoid: SIGMOID_LENGTH_M.draw(rng),
             descending: DESCENDING_LENGTH_M.draw(rng),
@@ -763,6 +890,8 @@ impl Anatomy {
             diameters,
             mobility,
             bend: [
+                ANORECTAL_BEND_OVER_RADIUS.draw(rng),
+                SACRAL_CURVE_RADIUS_M.draw(rng),
                 SIGMOID_BEND_OVER_RADIUS.draw(rng),
                 SIGMOID_BEND_OVER_RADIUS.draw(rng),
                 SIGMOID_BEND_OVER_RADIUS.draw(rng),
@@ -782,6 +911,12 @@ impl Anatomy {
         // The sigmoid loop's height, the transverse sag and the vertical colons' ends are
         // solved for the drawn lengths; boundaries are measured on the phantom's own spline
         // through the samples (the nearest sample to each boundary of the fillet path).
+        if anorectal_corner(&d).is_none() {
+            return Err(format!(
+                "the anorectal fillet does not fit a {:.0} mm anal canal",
+                d.canal * 1e3
+            ));
+        }
         let lay = solve(&d);
         let (p, s, at) = measure(&lay.ctrl);
         let path_s = arc_lengths(&lay.ctrl);
@@ -806,7 +941,7 @@ impl Anatomy {
                 ));
             }
         }
-        let total = bounds[8];
+        let total = bounds[9];
         let segments: Vec<SegmentSpan> = Segment::ALL
             .iter()
             .enumerate()
@@ -883,7 +1018,7 @@ impl Anatomy {
                 .filter(|&&b| b <= min_bend_s)
                 .count()
                 .saturating_sub(1)
-                .min(7);
+                .min(8);
             return Err(format!(
                 "a bend of {min_bend_ratio:.2} lumen radii in the {}",
                 Segment::ALL[seg].name()
@@ -914,37 +1049,60 @@ impl Anatomy {
                 .map(|k| p[k][2])
                 .fold(f64::NEG_INFINITY, f64::max)
         };
-        let (splenic_h, hepatic_h) = (top(3, 4), top(5, 6));
-        let sig_chord = norm(sub(p[at[bidx[2]]], p[at[bidx[1]]]));
+        let (splenic_h, hepatic_h) = (top(4, 5), top(6, 7));
+        let sig_chord = norm(sub(p[at[bidx[3]]], p[at[bidx[2]]]));
         let low_flex = splenic_h.min(hepatic_h);
         let sag_m = low_flex
-            - (at[bidx[4]]..=at[bidx[5]])
+            - (at[bidx[5]]..=at[bidx[6]])
                 .map(|k| p[k][2])
                 .fold(f64::INFINITY, f64::min);
         let tangent = |k: usize| unit(sub(p[(k + 20).min(p.len() - 1)], p[k.saturating_sub(20)]));
         let interior =
             |i: usize, j: usize| angle_deg(scale(tangent(at[bidx[i]]), -1.0), tangent(at[bidx[j]]));
+        // The way in, measured on the spline: the canal's straight stretch on the entry axis
+        // (until the tangent leaves it by 1 degree) and the anorectal angle (180 degrees less
+        // the largest turn away from the axis within 6 cm past the junction).
+        let axis = [0.0, 0.0, 1.0];
+        let off_axis = |k: usize| angle_deg(tangent(k), axis);
+        let canal_straight = (0..p.len())
+            .find(|&k| off_axis(k) > 1.0)
+            .map(|k| s[k])
+            .unwrap_or(0.0);
+        let anorectal_angle = 180.0
+            - (0..p.len())
+                .take_while(|&k| s[k] <= bounds[1] + 0.06)
+                .map(off_axis)
+                .fold(0.0, f64::max);
         let shape = AnatomyShape {
             total_length_m: total,
-            rectum_length_m: bounds[1],
-            sigmoid_length_m: bounds[2] - bounds[1],
-            sigmoid_redundancy: (bounds[2] - bounds[1]) / sig_chord,
-            descending_length_m: bounds[3] - bounds[2],
-            transverse_length_m: bounds[5] - bounds[4],
-            ascending_length_m: bounds[7] - bounds[6],
-            caecum_length_m: bounds[8] - bounds[7],
+            anal_canal_length_m: bounds[1],
+            anal_canal_straight_m: canal_straight,
+            anorectal_angle_deg: anorectal_angle,
+            rectum_length_m: bounds[2] - bounds[1],
+            sigmoid_length_m: bounds[3] - bounds[2],
+            sigmoid_redundancy: (bounds[3] - bounds[2]) / sig_chord,
+            descending_length_m: bounds[4] - bounds[3],
+            transverse_length_m: bounds[6] - bounds[5],
+            ascending_length_m: bounds[8] - bounds[7],
+            caecum_length_m: bounds[9] - bounds[8],
             splenic_height_m: splenic_h,
             hepatic_height_m: hepatic_h,
-            splenic_angle_deg: interior(3, 4),
-            hepatic_angle_deg: interior(5, 6),
+            splenic_angle_deg: interior(4, 5),
+            hepatic_angle_deg: interior(6, 7),
             transverse_sag_m: sag_m.max(0.0),
             fold_depth_m: d.folds.height_m,
             fold_spacing_m: d.folds.spacing_m,
             min_bend_over_radius: min_bend_ratio,
             turning_turns: turning / 360.0,
         };
-        let checks: [(&str, f64, Range); 9] = [
+        let checks: [(&str, f64, Range); 11] = [
             ("total length", shape.total_length_m, TOTAL_LENGTH_M),
+            ("anal canal", shape.anal_canal_length_m, ANAL_CANAL_LENGTH_M),
+            (
+                "anorectal angle",
+                shape.anorectal_angle_deg,
+                ANORECTAL_ANGLE_DEG,
+            ),
             ("rectum", shape.rectum_length_m, RECTUM_LENGTH_M),
             ("sigmoid", shape.sigmoid_length_m, SIGMOID_LENGTH_M),
             (
@@ -1009,6 +1167,14 @@ impl Anatomy {
                 }
             })
             .collect()
+    }
+
+    /// How far the scope may start inserted: its tip in the straight anal canal, on the
+    /// guide's axis, 5 mm short of the anorectal bend (and never more than `requested_m`).
+    /// The scope starts at the anus and enters through the canal; a start further in, as the
+    /// built-in tasks' 0.15 m, would put the straight shaft through the wall of the bend.
+    pub fn initial_insertion_m(&self, requested_m: f64) -> f64 {
+        (self.shape.anal_canal_straight_m - 0.005).clamp(0.0, requested_m.max(0.0))
     }
 
     /// The segment at arc length `s_m` (clamped to the ends).

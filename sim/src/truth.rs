@@ -76,4 +76,53 @@ impl ScopeTruth {
             .map(|c| c.normal_force_n)
             .fold(0.0, f64::max)
     }
+
+    /// How far behind the tip the strongest wall contact lies, measured along the scope from
+    /// the camera back to the origin of the contact's link, m (`None` without contact). Tells a
+    /// tip pressed on the wall (about 0) from a shaft pressed into a bend further back.
+    pub fn strongest_contact_behind_tip_m(&self) -> Option<f64> {
+        let c = self
+            .contacts
+            .iter()
+            .max_by(|a, b| a.normal_force_n.total_cmp(&b.normal_force_n))?;
+        let origins: Vec<_> = self.links.iter().map(|l| l.translation.vector).collect();
+        let last = origins.len().checked_sub(1)?;
+        let along: f64 = (c.link.min(last)..last)
+            .map(|k| (origins[k + 1] - origins[k]).norm())
+            .sum();
+        Some(along + (self.camera.translation.vector - origins[last]).norm())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Isometry3;
+
+    #[test]
+    fn the_strongest_contact_is_located_along_the_scope_behind_the_tip() {
+        // Four 40 mm links on +z, the camera 30 mm past the last link's origin.
+        let links: Vec<_> = (0..4)
+            .map(|k| Isometry3::translation(0.0, 0.0, 0.04 * k as f64))
+            .collect();
+        let mut t = ScopeTruth {
+            links,
+            camera: Isometry3::translation(0.0, 0.0, 0.15),
+            ..ScopeTruth::default()
+        };
+        assert_eq!(t.strongest_contact_behind_tip_m(), None);
+        let c = |link, f| Contact {
+            link,
+            point_m: [0.0, 0.01, 0.04 * link as f64],
+            normal_force_n: f,
+            penetration_m: 0.0,
+        };
+        t.contacts = vec![c(3, 1.0), c(1, 2.5), c(0, 0.5)];
+        // Link 1's origin is two links (80 mm) and the camera's 30 mm behind the tip.
+        let d = t.strongest_contact_behind_tip_m().unwrap();
+        assert!((d - 0.11).abs() < 1e-12, "{d}");
+        t.contacts = vec![c(3, 4.0)];
+        let d = t.strongest_contact_behind_tip_m().unwrap();
+        assert!((d - 0.03).abs() < 1e-12, "{d}");
+    }
 }
