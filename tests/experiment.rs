@@ -30,6 +30,10 @@ fn each_controller_drives_a_shortened_run_and_every_output_is_written() {
         out: out.clone(),
         goal_advance_m: Some(0.03),
         time_limit_s: Some(30.0),
+        // The anatomy on the living colon, as the benchmark runs them: its 3 cm goal is through
+        // the anorectal bend, which a rigid wall holds like a vice (visual-mpc stops at 8.5 N
+        // there on anatomy 0).
+        anatomy_tissue: Some(endotwin_sim::config::WallModel::Compliant),
         progress: false,
         ..Default::default()
     };
