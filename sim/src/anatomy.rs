@@ -229,9 +229,8 @@ pub const ANORECTAL_BEND_OVER_RADIUS: Range = Range::new(
 /// anorectal junction back to run cranially, m. Derived: the sacrum of a post-mortem CT study
 /// of 29 adults (Korean population, 3-D reconstructions) has a median length of 118.6 mm and a
 /// curvature index of 0.92, which for a circular arc (index = chord / arc) is a radius of about
-/// 85 mm over about 80 degrees; the spread is uncertain. (A first layout drew 1.5-3 rectal
-/// radii, 26-75 mm, a guess: the tip then met the wall of the rectum's S-bend in about half the
-/// trials, docs/benchmark.md.)
+/// 85 mm over about 80 degrees; the spread is uncertain. (It replaced a guess of 1.5-3 rectal
+/// radii: docs/benchmark.md.)
 pub const SACRAL_CURVE_RADIUS_M: Range = Range::new(
     0.06,
     0.11,
