@@ -166,6 +166,7 @@ field_docs! {
     "controller.explore_stop" => "When exploration ends: sigma (sigma_min threshold only, default) or converged (relative change of J over a dither pattern; opt-in).",
     "controller.explore_tolerance" => "converged: relative change of the learned Jacobian over one period that ends exploration.",
     "controller.explore_max_s" => "converged: longest exploration, s.",
+    "controller.explore_again" => "Explore again when a learned Jacobian collapses (off: a tip held by the wall looks like a collapse).",
     "controller.default_dt_s" => "MPC prediction interval when the step period is unknown, s.",
     "controller.mpc.energy_scale_j" => "MPC: E_s, energy change per step (J) costing as much as 1 mm of image error.",
     "controller.mpc.effort_weight" => "MPC: regulariser on the deflection effort, mm^2.",

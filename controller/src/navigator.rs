@@ -171,11 +171,13 @@ pub struct NavigatorState {
 /// Where the exploration of the adaptive laws stands (plain data, part of the state).
 ///
 /// An exploration starts when sigma_min of the learned deflection block is below
-/// `explore_sigma` (zero initial weights, or an estimate that has collapsed); an a-priori
-/// Jacobian that is invertible is trusted and not explored. With the `converged` rule
-/// ([`ExploreStop`]) it then lasts until sigma_min >= `explore_sigma` and the estimate,
-/// averaged over whole dither patterns, has settled (or `explore_max_s` has passed); the
-/// networks then take that average (see [`ExploreStop::Converged`]).
+/// `explore_sigma` (zero initial weights); an a-priori Jacobian that is invertible is trusted
+/// and not explored. An estimate that collapses after it has been learned is explored again
+/// only with `explore_again` (see [`NavigatorParams::explore_again`] for why not by
+/// default). With the `converged` rule ([`ExploreStop`]) an exploration lasts until
+/// sigma_min >= `explore_sigma` and the estimate, averaged over whole dither patterns, has
+/// settled (or `explore_max_s` has passed); the networks then take that average (see
+/// [`ExploreStop::Converged`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ExploreState {
     /// An exploration is under way.
@@ -194,6 +196,11 @@ pub struct ExploreState {
     pub blocks: Vec<[Vec<f64>; 2]>,
     /// The relative change between the last two pattern averages, at the last block end.
     pub last_change: Option<f64>,
+    /// The Jacobian has been usable once: an exploration has ended, or the estimate was
+    /// invertible without one. A later collapse starts an exploration only with
+    /// `explore_again`.
+    #[serde(default)]
+    pub learned: bool,
 }
 
 impl ExploreState {
@@ -202,6 +209,12 @@ impl ExploreState {
     pub const PATTERN_BLOCKS: usize = 4;
     /// Blocks kept: two patterns, the last and the one before it.
     pub const BLOCKS: usize = 2 * Self::PATTERN_BLOCKS;
+
+    /// Whether a collapsed estimate may start an exploration: before the Jacobian has been
+    /// learned, or with `explore_again`.
+    fn may_start(&self, p: &NavigatorParams) -> bool {
+        !self.learned || p.explore_again
+    }
 
     fn mean(blocks: &[[Vec<f64>; 2]]) -> [Vec<f64>; 2] {
         let n = blocks.len().max(1) as f64;
@@ -228,11 +241,16 @@ impl ExploreState {
     ) -> bool {
         if !self.active {
             if sigma_ok {
+                self.learned = true;
+                return false;
+            }
+            if !self.may_start(p) {
                 return false;
             }
             *self = ExploreState {
                 active: true,
                 since_ns: Some(t_ns),
+                learned: self.learned,
                 ..ExploreState::default()
             };
         }
@@ -279,6 +297,7 @@ impl ExploreState {
             }
             *self = ExploreState {
                 last_change: self.last_change,
+                learned: true,
                 ..ExploreState::default()
             };
             return false;
@@ -988,7 +1007,8 @@ impl Navigator {
 
     /// Whether the adaptive laws explore this step: with the `sigma` rule while
     /// sigma_min(J') < `explore_sigma` (J' the learned deflection block), with the `converged`
-    /// rule until the pattern-averaged estimate has also settled ([`ExploreState`]).
+    /// rule until the pattern-averaged estimate has also settled ([`ExploreState`]); once the
+    /// Jacobian has been learned, only with `explore_again`.
     fn exploring(
         &mut self,
         net: &mut ImageJacobianNet,
@@ -1000,8 +1020,11 @@ impl Navigator {
         let sigma_ok = !sigma_low;
         match self.params.explore_stop {
             ExploreStop::Sigma => {
-                self.state.explore.active = !sigma_ok;
-                !sigma_ok
+                let e = &mut self.state.explore;
+                let x = !sigma_ok && (e.active || e.may_start(&self.params));
+                e.active = x;
+                e.learned |= sigma_ok;
+                x
             }
             ExploreStop::Converged => {
                 let q = [inp.q[0], inp.q[1]];
@@ -1609,5 +1632,33 @@ mod tests {
         assert_eq!(s.telemetry.law, Law::Explore);
         assert_eq!(s.command.velocity[2], 0.0);
         assert!(s.command.velocity[0].abs() + s.command.velocity[1].abs() > 0.0);
+    }
+
+    /// A learned Jacobian that collapses (a tip held by the wall) is not explored again
+    /// unless `explore_again`; under both exploration rules.
+    #[test]
+    fn collapsed_jacobian_is_explored_again_only_on_request() {
+        for stop in [ExploreStop::Sigma, ExploreStop::Converged] {
+            for again in [false, true] {
+                let p = NavigatorParams {
+                    explore_stop: stop,
+                    explore_again: again,
+                    ..params()
+                };
+                let mut nav = Navigator::new(p, limits(), Box::new(Blob(40, 32))).unwrap();
+                let s = nav.step(&frame(0, 64));
+                assert_ne!(
+                    s.telemetry.law,
+                    Law::Explore,
+                    "{stop:?}: prior is invertible"
+                );
+                assert!(nav.state.explore.learned);
+                let net = nav.state.image_net.as_mut().unwrap();
+                net.weights.iter_mut().for_each(|w| w.fill(0.0));
+                let s = nav.step(&frame(33_000_000, 64));
+                let explored = s.telemetry.law == Law::Explore;
+                assert_eq!(explored, again, "{stop:?}, explore_again = {again}");
+            }
+        }
     }
 }

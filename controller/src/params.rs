@@ -307,6 +307,16 @@ pub struct NavigatorParams {
     /// `converged`: exploration ends after this long even if the estimate still changes
     /// (provided sigma_min >= `explore_sigma`), in s.
     pub explore_max_s: f64,
+    /// Explore again when the learned estimate collapses (sigma_min under `explore_sigma`)
+    /// after an exploration has ended or the initial Jacobian was found invertible. Off by
+    /// default: a re-exploration holds insertion and dithers the deflection, and an estimate
+    /// that collapses once learned mostly means a tip held by the wall (a narrow anal canal,
+    /// a fold), whose true image Jacobian is small. The dither then presses the tip into the
+    /// wall; on the benchmark's anatomies that caused most of the stops at the anorectal
+    /// junction (docs/benchmark.md). Without it the guarded pseudo-inverse
+    /// (`pinv_sigma_min`) damps the near-singular estimate and the adaptation goes on from
+    /// the servo's own motion.
+    pub explore_again: bool,
     /// Prediction interval dt of the MPC when the step period is unknown (first step), in s.
     pub default_dt_s: f64,
     /// Shape grid cell length for the shape predictor, in m. 2 mm: finer than the insertion
@@ -360,6 +370,7 @@ impl Default for NavigatorParams {
             explore_stop: ExploreStop::Sigma,
             explore_tolerance: 0.1,
             explore_max_s: 20.0,
+            explore_again: false,
             default_dt_s: 1.0 / 30.0,
             shape_cell_m: 0.002,
             shape_process_var: 1e-2,
