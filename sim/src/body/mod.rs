@@ -639,11 +639,15 @@ impl ScopeBody {
     const TISSUE_SAMPLES: usize = 5;
 
     /// The compliant wall's forces on the links for the next step (and their reactions on the
-    /// colon): per link one contact patch, the Kelvin-Voigt normal force of its deepest probe
-    /// point, applied at the depth-weighted centre of the probe points in contact, with Coulomb
-    /// friction against the slip relative to the moving wall. Damping and friction are capped at
-    /// what would stop the link's relative motion within one step (explicit forces: a larger
-    /// force would reverse the motion and feed energy in).
+    /// colon). A link's probe points in contact form its contact patches: a run of neighbouring
+    /// probes whose wall normals agree (within 60 degrees) is one patch, so a link that spans a
+    /// tight flexure and touches the wall at both ends, or the outer wall at one end and the
+    /// inner at the other, has a patch at each, and neither end passes through the wall unseen.
+    /// Each patch carries the Kelvin-Voigt normal force of its deepest probe, applied at the
+    /// depth-weighted centre of its probes, with Coulomb friction against the slip relative to
+    /// the moving wall. Damping and friction are capped at what would stop the link's relative
+    /// motion within one step (explicit forces: a larger force would reverse the motion and feed
+    /// energy in), the cap shared between the link's patches.
     fn apply_tissue_forces(&mut self) {
         let Self {
             colon,
@@ -657,6 +661,9 @@ impl ScopeBody {
         let Some(colon) = colon.as_mut() else { return };
         tissue_contacts.clear();
         let r = rod.params.radius_m;
+        let mut probes: Vec<(Vector3<f64>, Option<WallContact>)> =
+            Vec::with_capacity(Self::TISSUE_SAMPLES);
+        let mut patches: Vec<ContactPatch> = Vec::with_capacity(Self::TISSUE_SAMPLES);
         for (i, hint) in tissue_hints
             .iter_mut()
             .enumerate()
@@ -669,50 +676,47 @@ impl ScopeBody {
             b.reset_forces(false);
             b.reset_torques(false);
             let pose = rod::from_pose(b.position());
-            let mut best: Option<WallContact> = None;
-            let mut centre = Vector3::zeros();
-            let mut wsum = 0.0;
+            probes.clear();
             for k in 0..Self::TISSUE_SAMPLES {
                 let z = l * (k as f64 / (Self::TISSUE_SAMPLES - 1) as f64 - 0.5);
                 let p = pose * nalgebra::Point3::new(0.0, 0.0, z);
-                if let Some(wc) = colon.contact_hinted([p.x, p.y, p.z], r, hint) {
-                    centre += p.coords * wc.depth_m;
-                    wsum += wc.depth_m;
-                    if best.is_none_or(|bc| wc.depth_m > bc.depth_m) {
-                        best = Some(wc);
-                    }
-                }
+                probes.push((p.coords, colon.contact_hinted([p.x, p.y, p.z], r, hint)));
             }
-            let Some(wc) = best else { continue };
-            let p = centre / wsum;
-            let v = b.velocity_at_point(rod::to_vec(&p));
-            let v =
-                Vector3::new(v.x as f64, v.y as f64, v.z as f64) - Vector3::from(wc.wall_velocity);
-            let n = Vector3::from(wc.normal);
-            let vn = v.dot(&n);
+            contact_patches(&probes, &mut patches);
+            if patches.is_empty() {
+                continue;
+            }
             let m = b.mass() as f64;
-            let cap = 0.5 * m / *dt_s;
-            let damp = (colon.wall_damping() * vn).clamp(-cap * vn.abs(), cap * vn.abs());
-            let fn_n = (colon.wall_stiffness_at(wc.s_m) * wc.depth_m + damp).max(0.0);
-            let vt = v - n * vn;
-            let vt_norm = vt.norm();
-            let ft = if vt_norm > 1e-9 {
-                -vt * ((*wall_friction * fn_n).min(cap * vt_norm) / vt_norm)
-            } else {
-                Vector3::zeros()
-            };
-            let f = -n * fn_n + ft;
+            let cap = 0.5 * m / *dt_s / patches.len() as f64;
             let c = pose.translation.vector;
-            b.add_force(rod::to_vec(&f), true);
-            b.add_torque(rod::to_vec(&(p - c).cross(&f)), true);
-            colon.apply_reaction(&wc, [-f.x, -f.y, -f.z], fn_n);
-            let on_wall = p + n * r;
-            tissue_contacts.push(Contact {
-                link: i,
-                point_m: [on_wall.x, on_wall.y, on_wall.z],
-                normal_force_n: fn_n,
-                penetration_m: 0.0,
-            });
+            for patch in &patches {
+                let (wc, p) = (&patch.contact, patch.centre());
+                let v = b.velocity_at_point(rod::to_vec(&p));
+                let v = Vector3::new(v.x as f64, v.y as f64, v.z as f64)
+                    - Vector3::from(wc.wall_velocity);
+                let n = Vector3::from(wc.normal);
+                let vn = v.dot(&n);
+                let damp = (colon.wall_damping() * vn).clamp(-cap * vn.abs(), cap * vn.abs());
+                let fn_n = (colon.wall_stiffness_at(wc.s_m) * wc.depth_m + damp).max(0.0);
+                let vt = v - n * vn;
+                let vt_norm = vt.norm();
+                let ft = if vt_norm > 1e-9 {
+                    -vt * ((*wall_friction * fn_n).min(cap * vt_norm) / vt_norm)
+                } else {
+                    Vector3::zeros()
+                };
+                let f = -n * fn_n + ft;
+                b.add_force(rod::to_vec(&f), true);
+                b.add_torque(rod::to_vec(&(p - c).cross(&f)), true);
+                colon.apply_reaction(wc, [-f.x, -f.y, -f.z], fn_n);
+                let on_wall = p + n * r;
+                tissue_contacts.push(Contact {
+                    link: i,
+                    point_m: [on_wall.x, on_wall.y, on_wall.z],
+                    normal_force_n: fn_n,
+                    penetration_m: 0.0,
+                });
+            }
         }
     }
 
@@ -1012,5 +1016,129 @@ impl Motors for ScopeBody {
         self.pending_cmd = [0.0; 3];
         self.halted = true;
         Ok(())
+    }
+}
+
+/// One contact patch of a link on the compliant wall.
+#[derive(Debug, Clone, Copy)]
+struct ContactPatch {
+    /// The patch's deepest probe: its indentation, normal and place on the wall.
+    contact: WallContact,
+    /// The sum of its probe points weighted by their depths (world frame, m^2).
+    weighted_sum: Vector3<f64>,
+    /// The sum of its probes' depths, in metres.
+    depth_sum_m: f64,
+}
+
+impl ContactPatch {
+    /// Where the patch's force acts: the depth-weighted centre of its probes (world frame, m).
+    fn centre(&self) -> Vector3<f64> {
+        self.weighted_sum / self.depth_sum_m
+    }
+}
+
+/// Groups a link's probe points (in order along the link) into contact patches: a run of
+/// neighbouring probes in contact whose wall normals agree within 60 degrees is one patch; a
+/// probe out of contact, or a normal turned further, starts the next.
+fn contact_patches(probes: &[(Vector3<f64>, Option<WallContact>)], out: &mut Vec<ContactPatch>) {
+    out.clear();
+    let mut last_normal: Option<Vector3<f64>> = None;
+    for (p, wc) in probes {
+        let Some(wc) = wc else {
+            last_normal = None;
+            continue;
+        };
+        let n = Vector3::from(wc.normal);
+        let joins = last_normal.is_some_and(|m| m.dot(&n) >= 0.5);
+        last_normal = Some(n);
+        match out.last_mut() {
+            Some(patch) if joins => {
+                patch.weighted_sum += p * wc.depth_m;
+                patch.depth_sum_m += wc.depth_m;
+                if wc.depth_m > patch.contact.depth_m {
+                    patch.contact = *wc;
+                }
+            }
+            _ => {
+                out.push(ContactPatch {
+                    contact: *wc,
+                    weighted_sum: p * wc.depth_m,
+                    depth_sum_m: wc.depth_m,
+                });
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn touching(depth_m: f64, normal: [f64; 3]) -> Option<WallContact> {
+        Some(WallContact {
+            depth_m,
+            normal,
+            s_m: 0.0,
+            segment: 0,
+            bin: 0,
+            wall_velocity: [0.0; 3],
+        })
+    }
+
+    fn along(z: f64) -> Vector3<f64> {
+        Vector3::new(0.0, 0.0, z)
+    }
+
+    #[test]
+    fn a_link_across_a_flexure_has_a_patch_at_each_end() {
+        // Both ends pressed into the outer wall of a bend, the middle free: two patches, each
+        // with its own depth, so the shallower end is not left to pass through the wall.
+        let probes = [
+            (along(-0.02), touching(0.003, [1.0, 0.0, 0.0])),
+            (along(-0.01), touching(0.001, [1.0, 0.0, 0.0])),
+            (along(0.0), None),
+            (along(0.01), touching(0.001, [0.0, 1.0, 0.0])),
+            (along(0.02), touching(0.003, [0.0, 1.0, 0.0])),
+        ];
+        let mut out = Vec::new();
+        contact_patches(&probes, &mut out);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].contact.depth_m, 0.003);
+        assert_eq!(out[1].contact.depth_m, 0.003);
+        assert_eq!(out[1].contact.normal, [0.0, 1.0, 0.0]);
+        // Depth-weighted centres: three quarters of the way to the deeper probe.
+        assert!(
+            (out[0].centre().z + 0.0175).abs() < 1e-12,
+            "{}",
+            out[0].centre().z
+        );
+        assert!(
+            (out[1].centre().z - 0.0175).abs() < 1e-12,
+            "{}",
+            out[1].centre().z
+        );
+    }
+
+    #[test]
+    fn normals_turned_apart_split_a_run_in_contact() {
+        // All five probes in contact, the outer wall at one end and the inner wall (opposite
+        // normal) at the other: two patches; agreeing normals: one.
+        let n_out = [1.0, 0.0, 0.0];
+        let n_in = [-1.0, 0.0, 0.0];
+        let mut probes: Vec<_> = (0..5)
+            .map(|k| (along(0.01 * (k as f64 - 2.0)), touching(0.001, n_out)))
+            .collect();
+        let mut out = Vec::new();
+        contact_patches(&probes, &mut out);
+        assert_eq!(out.len(), 1);
+        assert!(out[0].centre().norm() < 1e-12);
+        probes[3].1 = touching(0.002, n_in);
+        probes[4].1 = touching(0.004, n_in);
+        contact_patches(&probes, &mut out);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[1].contact.depth_m, 0.004);
+        assert_eq!(out[1].contact.normal, n_in);
+        contact_patches(&[(along(0.0), None)], &mut out);
+        assert!(out.is_empty());
     }
 }
