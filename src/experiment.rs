@@ -182,14 +182,22 @@ pub enum Case {
     Task(u32),
     /// Generated anatomy (boxed: the generator config is large).
     Anatomy(Box<Anatomy>),
+    /// A scenario file, named by its stem.
+    File {
+        /// The case's name: the file's stem.
+        label: String,
+        /// The scenario file.
+        path: PathBuf,
+    },
 }
 
 impl Case {
-    /// `task1` or `anatomy07`.
+    /// `task1`, `anatomy07`, or a scenario file's stem (`ct-colon`).
     pub fn label(&self) -> String {
         match self {
             Case::Task(t) => format!("task{t}"),
             Case::Anatomy(a) => format!("anatomy{:02}", a.index),
+            Case::File { label, .. } => label.clone(),
         }
     }
 }
@@ -202,6 +210,11 @@ pub struct ExperimentOptions {
     pub tasks: Vec<u32>,
     /// Randomised anatomies (each a case run with `scenarios/task3.toml`'s settings).
     pub anatomies: usize,
+    /// Scenario files run as cases of their own (after the tasks, before the anatomies), each
+    /// named by its file stem (`ct-colon.toml` -> `ct-colon`), its relative paths resolved
+    /// against its own folder. They get Table I's cells and the benchmark's statistics, with
+    /// no paper figures beside them.
+    pub scenario_files: Vec<PathBuf>,
     /// Trials per case and controller.
     pub trials: usize,
     /// Parallel worker threads.
@@ -239,6 +252,7 @@ impl Default for ExperimentOptions {
         Self {
             tasks: vec![1, 2, 3],
             anatomies: 0,
+            scenario_files: Vec::new(),
             trials: 8,
             jobs: std::thread::available_parallelism()
                 .map(|n| n.get())
@@ -612,8 +626,10 @@ impl MeanStd {
 /// One cell of Table I: a task and a controller over its trials.
 #[derive(Debug, Clone, Serialize)]
 pub struct Cell {
-    /// Task number.
-    pub task: u32,
+    /// The case (`task3`, or a scenario file's stem).
+    pub case: String,
+    /// Task number, for the paper's tasks (their figures are printed beside the twin's).
+    pub task: Option<u32>,
     /// Controller name.
     pub method: String,
     /// Trials run.
@@ -643,17 +659,27 @@ pub struct Cell {
     pub failures: Vec<String>,
 }
 
-/// Aggregates the paper tasks' trials into Table I cells, in task then controller order.
-pub fn aggregate(results: &[TrialResult], tasks: &[u32], controllers: &[Controller]) -> Vec<Cell> {
+/// Aggregates the trials of the paper's tasks (in task order) and of the scenario files (in the
+/// order given) into Table I cells, case then controller.
+pub fn aggregate(
+    results: &[TrialResult],
+    tasks: &[u32],
+    files: &[String],
+    controllers: &[Controller],
+) -> Vec<Cell> {
     let mut cells = Vec::new();
     let mut sorted = tasks.to_vec();
     sorted.sort_unstable();
     sorted.dedup();
-    for &task in &sorted {
+    let cases = sorted
+        .iter()
+        .map(|&t| (format!("task{t}"), Some(t)))
+        .chain(files.iter().map(|f| (f.clone(), None)));
+    for (case, task) in cases {
         for c in controllers {
             let all: Vec<&TrialResult> = results
                 .iter()
-                .filter(|r| r.task == Some(task) && r.controller == c.name)
+                .filter(|r| r.case == case && r.anatomy.is_none() && r.controller == c.name)
                 .collect();
             if all.is_empty() {
                 continue;
@@ -663,6 +689,7 @@ pub fn aggregate(results: &[TrialResult], tasks: &[u32], controllers: &[Controll
             let used = if over_successes { &ok } else { &all };
             let st = |f: &dyn Fn(&Metrics) -> f64| MeanStd::of(used.iter().map(|r| f(&r.metrics)));
             cells.push(Cell {
+                case: case.clone(),
                 task,
                 method: c.name.to_string(),
                 trials: all.len(),
@@ -782,6 +809,8 @@ pub struct RunInfo {
     pub energy_scale_j: f64,
     /// Paper tasks run.
     pub tasks: Vec<u32>,
+    /// Scenario files run, by case name.
+    pub scenario_files: Vec<String>,
     /// Generated anatomies run.
     pub anatomies: usize,
     /// Wall model of the anatomy cases (`rigid`, `compliant`; empty when none ran).
@@ -805,10 +834,12 @@ pub fn stats_population(results: &[TrialResult]) -> (Vec<&TrialResult>, &'static
     if !anat.is_empty() {
         (anat, "the randomised anatomies")
     } else {
-        (
-            results.iter().collect(),
-            "the paper's tasks (no anatomy in this run)",
-        )
+        let what = if results.iter().any(|r| r.task.is_none()) {
+            "the paper's tasks and the scenario files (no anatomy in this run)"
+        } else {
+            "the paper's tasks (no anatomy in this run)"
+        };
+        (results.iter().collect(), what)
     }
 }
 
@@ -1064,13 +1095,18 @@ pub fn render_table(report: &ExperimentReport) -> String {
     let _ = writeln!(s, "# Navigation benchmark in the twin\n");
     let _ = writeln!(
         s,
-        "Controllers: {}; insertion `{}`, E_s = {} mJ; {} trial(s) per case (experiment seed {}); paper tasks {:?}; {} randomised anatomies{}; depth `{}`{}.\n",
+        "Controllers: {}; insertion `{}`, E_s = {} mJ; {} trial(s) per case (experiment seed {}); paper tasks {:?}{}; {} randomised anatomies{}; depth `{}`{}.\n",
         info.controllers.join(", "),
         info.insertion,
         info.energy_scale_j * 1e3,
         info.trials,
         info.seed,
         info.tasks,
+        if info.scenario_files.is_empty() {
+            String::new()
+        } else {
+            format!("; scenario files {:?}", info.scenario_files)
+        },
         info.anatomies,
         if info.anatomy_tissue.is_empty() {
             String::new()
@@ -1111,7 +1147,7 @@ pub fn render_table_i(cells: &[Cell]) -> String {
     let _ = writeln!(s, "| Task | Method | success | T_in (s) twin | T_in (s) paper | L_et (mm) twin | L_et (mm) paper | ‖e‖ (mm) twin | ‖e‖ (mm) paper | ‖e‖ normalised | E_b (mJ) | E_t (mJ) | max contact (N): step / over safety window |");
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for c in cells {
-        let p = paper(c.task, &c.method);
+        let p = c.task.and_then(|t| paper(t, &c.method));
         let pf = |i: usize, prec: usize| {
             p.map(|v| format!("{:.*} ± {:.*}", prec, v[i].0, prec, v[i].1))
                 .unwrap_or_else(|| "n/a".into())
@@ -1125,7 +1161,7 @@ pub fn render_table_i(cells: &[Cell]) -> String {
         let _ = writeln!(
             s,
             "| {} | {} | {}/{} | {}{mark} | {} | {}{mark} | {} | {}{mark} | {} | {} | {} | {} | {} / {} |",
-            c.task,
+            c.name(),
             c.method,
             c.successes,
             c.trials,
@@ -1147,13 +1183,37 @@ pub fn render_table_i(cells: &[Cell]) -> String {
         let _ = writeln!(s, "\nFailed trials:\n");
         for c in fails {
             for f in &c.failures {
-                let _ = writeln!(s, "- task {} {}: {}", c.task, c.method, f);
+                let case = c
+                    .task
+                    .map_or_else(|| c.case.clone(), |t| format!("task {t}"));
+                let _ = writeln!(s, "- {case} {}: {}", c.method, f);
             }
         }
     }
     s.push('\n');
     s.push_str(&claim_section(cells));
     s
+}
+
+impl Cell {
+    /// The Table I "Task" column: the task number, or the scenario file's case name.
+    pub fn name(&self) -> String {
+        self.task
+            .map_or_else(|| self.case.clone(), |t| t.to_string())
+    }
+
+    /// `Task 3`, or the scenario file's case name.
+    pub fn title(&self) -> String {
+        self.task
+            .map_or_else(|| self.case.clone(), |t| format!("Task {t}"))
+    }
+}
+
+fn find_title(cells: &[Cell], case: &str) -> String {
+    cells
+        .iter()
+        .find(|c| c.case == case)
+        .map_or_else(|| case.to_string(), Cell::title)
 }
 
 /// The plain section on the paper's claim per task: planning lowers T_in, L_et, ||e|| and the
@@ -1166,24 +1226,25 @@ pub fn claim_section(cells: &[Cell]) -> String {
          the relative change, and Welch's t (|t| < 2 with these few trials means the difference is within the \
          trial-to-trial spread).\n\n",
     );
-    let mut tasks: Vec<u32> = cells.iter().map(|c| c.task).collect();
-    tasks.dedup();
+    let mut cases: Vec<&str> = cells.iter().map(|c| c.case.as_str()).collect();
+    cases.dedup();
     let (mut agree, mut total) = (0, 0);
-    for task in tasks {
-        let find = |m: &str| cells.iter().find(|c| c.task == task && c.method == m);
+    for case in cases {
+        let find = |m: &str| cells.iter().find(|c| c.case == case && c.method == m);
+        let title = find_title(cells, case);
         let (Some(p), Some(n)) = (
             find(Controller::PLANNING.name),
             find(Controller::VISUAL_MPC.name),
         ) else {
             let _ = writeln!(
                 s,
-                "- Task {task}: planning and visual-mpc are both needed for the comparison."
+                "- {title}: planning and visual-mpc are both needed for the comparison."
             );
             continue;
         };
         let _ = writeln!(
             s,
-            "**Task {task}** (success: planning {}/{}, visual-mpc {}/{}):\n",
+            "**{title}** (success: planning {}/{}, visual-mpc {}/{}):\n",
             p.successes, p.trials, n.successes, n.trials
         );
         if !(p.over_successes && n.over_successes) {
@@ -1311,7 +1372,15 @@ pub fn csv_row(r: &TrialResult) -> String {
     cols.join(",")
 }
 
-/// The cases of a run: the paper's tasks, then the generated anatomies.
+/// The case name of a scenario file: its stem (`ct-colon.toml` -> `ct-colon`).
+pub fn file_case_label(path: &Path) -> Option<String> {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .filter(|s| !s.is_empty())
+        .map(str::to_string)
+}
+
+/// The cases of a run: the paper's tasks, the scenario files, then the generated anatomies.
 pub fn cases(opts: &ExperimentOptions) -> Result<Vec<Case>> {
     let mut out = Vec::new();
     for &task in &opts.tasks {
@@ -1320,8 +1389,30 @@ pub fn cases(opts: &ExperimentOptions) -> Result<Vec<Case>> {
         }
         out.push(Case::Task(task));
     }
+    for path in &opts.scenario_files {
+        let label = file_case_label(path).with_context(|| {
+            format!(
+                "--scenario-file {}: the file name gives no case name",
+                path.display()
+            )
+        })?;
+        out.push(Case::File {
+            label,
+            path: path.clone(),
+        });
+    }
     for k in 0..opts.anatomies {
         out.push(Case::Anatomy(Box::new(Anatomy::generate(opts.seed, k)?)));
+    }
+    let mut labels: Vec<String> = out.iter().map(Case::label).collect();
+    labels.sort();
+    if let Some(w) = labels.windows(2).find(|w| w[0] == w[1]) {
+        bail!(
+            "two cases are both named `{}`: a scenario file's stem names its case, and it must \
+             differ from the tasks' (`task1`..`task3`), the anatomies' (`anatomy00`..) and the \
+             other files'",
+            w[0]
+        );
     }
     Ok(out)
 }
@@ -1336,7 +1427,10 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
     }
     let cases = cases(opts)?;
     if cases.is_empty() {
-        bail!("nothing to run: no task (--tasks) and no anatomy (--anatomies)");
+        bail!(
+            "nothing to run: no task (--tasks), no scenario file (--scenario-file) and no \
+             anatomy (--anatomies)"
+        );
     }
     let mut specs = Vec::new();
     for case in &cases {
@@ -1356,6 +1450,11 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
                 None,
                 Some(a.as_ref()),
             ),
+            Case::File { path, .. } => {
+                let mut s = Scenario::load(path)?;
+                s.resolve_paths(&Scenario::base_dir(path));
+                (s, None, None)
+            }
         };
         for trial in 0..opts.trials {
             let mut s = base.clone();
@@ -1584,6 +1683,11 @@ pub fn gather(opts: &ExperimentOptions, results: Vec<TrialResult>) -> Experiment
         insertion: distinct(results.iter().map(|r| r.insertion.as_str())),
         energy_scale_j: results.first().map_or(f64::NAN, |r| r.energy_scale_j),
         tasks: opts.tasks.clone(),
+        scenario_files: opts
+            .scenario_files
+            .iter()
+            .filter_map(|p| file_case_label(p))
+            .collect(),
         anatomies: opts.anatomies,
         anatomy_tissue: distinct(
             results
@@ -1592,7 +1696,12 @@ pub fn gather(opts: &ExperimentOptions, results: Vec<TrialResult>) -> Experiment
                 .map(|r| r.tissue_model.as_str()),
         ),
     };
-    let cells = aggregate(&results, &opts.tasks, &opts.controllers);
+    let files: Vec<String> = opts
+        .scenario_files
+        .iter()
+        .filter_map(|p| file_case_label(p))
+        .collect();
+    let cells = aggregate(&results, &opts.tasks, &files, &opts.controllers);
     let (summaries, comparisons) = compare_controllers(&results, &opts.controllers, opts.seed);
     ExperimentReport {
         info,
@@ -2008,7 +2117,7 @@ mod tests {
             trial(3, p, 0, false, 50.0, 0.2, 0.001),
             trial(3, n, 0, false, 40.0, 0.3, 0.002),
         ];
-        let cells = aggregate(&r, &[1, 3], &[p, n]);
+        let cells = aggregate(&r, &[1, 3], &[], &[p, n]);
         assert_eq!(cells.len(), 4);
         let p1 = &cells[0];
         assert_eq!(
@@ -2019,7 +2128,7 @@ mod tests {
                 p1.successes,
                 p1.over_successes
             ),
-            (1, "planning", 3, 2, true)
+            (Some(1), "planning", 3, 2, true)
         );
         assert!(
             (p1.t_in_s.mean - 110.0).abs() < 1e-9,

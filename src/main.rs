@@ -204,6 +204,10 @@ struct ExperimentArgs {
     /// Randomised anatomies (colons drawn from CT-colonography variability, seeded by --seed).
     #[arg(long, default_value_t = 0)]
     anatomies: usize,
+    /// A scenario file to run as a case of its own, named by its file stem (repeatable; its
+    /// relative paths from its own folder): Table I's protocol on any phantom.
+    #[arg(long = "scenario-file", value_name = "FILE")]
+    scenario_files: Vec<PathBuf>,
     /// Trials per case and controller.
     #[arg(long, default_value_t = 8)]
     trials: usize,
@@ -657,6 +661,7 @@ fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
     let ExperimentArgs {
         tasks,
         anatomies,
+        scenario_files,
         trials,
         jobs,
         controllers,
@@ -686,6 +691,7 @@ fn experiment(args: ExperimentArgs) -> Result<ExitCode> {
     let opts = endotwin::experiment::ExperimentOptions {
         tasks,
         anatomies,
+        scenario_files,
         trials,
         jobs: jobs.unwrap_or(defaults.jobs),
         controllers: endotwin::experiment::parse_controllers(&controllers)?,

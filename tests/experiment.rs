@@ -195,3 +195,101 @@ fn results_are_byte_identical_with_one_and_two_jobs() {
         assert!(a[k] == b[k], "{name} differs between --jobs 1 and --jobs 2");
     }
 }
+
+#[test]
+fn a_scenario_file_is_a_case_of_its_own() {
+    use endotwin::experiment::plan;
+    use endotwin_sim::config::PhantomConfig;
+    // Planned from another folder: the mesh colon's relative paths resolve against the file's
+    // own folder, and the case is named by the file's stem.
+    let elsewhere = out_dir("file-base");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let ct = scenarios().join("ct-colon.toml");
+    let opts = ExperimentOptions {
+        tasks: vec![],
+        scenario_files: vec![ct.clone()],
+        trials: 2,
+        controllers: vec![Controller::VISUAL_MPC],
+        scenario_dir: elsewhere.clone(),
+        out: elsewhere.join("out"),
+        progress: false,
+        ..Default::default()
+    };
+    let specs = plan(&opts).expect("the file case plans");
+    assert_eq!(specs.len(), 2);
+    for s in &specs {
+        assert_eq!(
+            (s.case.as_str(), s.task, s.anatomy),
+            ("ct-colon", None, None)
+        );
+        let PhantomConfig::Mesh {
+            path, centreline, ..
+        } = &s.scenario.twin.phantom
+        else {
+            panic!("ct-colon.toml is a mesh phantom");
+        };
+        let c = centreline.as_ref().expect("its centreline");
+        assert!(path.is_absolute() && path.is_file(), "{}", path.display());
+        assert!(c.is_absolute() && c.is_file(), "{}", c.display());
+        assert!(s.scenario.depth.model.is_absolute());
+    }
+    assert_ne!(
+        specs[0].randomisation, specs[1].randomisation,
+        "trials are randomised as a task's are"
+    );
+    // A file named like a task is refused, naming the clash.
+    let clash = elsewhere.join("task1.toml");
+    std::fs::copy(scenarios().join("task1.toml"), &clash).unwrap();
+    let err = plan(&ExperimentOptions {
+        tasks: vec![1],
+        scenario_files: vec![clash],
+        ..opts.clone()
+    })
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("both named `task1`"), "{err:#}");
+
+    // A shortened run of a file case: Table I's cells and claim section under its own name,
+    // with no paper figures beside it.
+    let pipe = elsewhere.join("my-pipe.toml");
+    std::fs::copy(scenarios().join("task1.toml"), &pipe).unwrap();
+    let out = elsewhere.join("run");
+    let report = run(&ExperimentOptions {
+        scenario_files: vec![pipe],
+        trials: 1,
+        jobs: 2,
+        controllers: vec![Controller::PLANNING, Controller::VISUAL_MPC],
+        out: out.clone(),
+        goal_advance_m: Some(0.02),
+        time_limit_s: Some(30.0),
+        ..opts.clone()
+    })
+    .expect("the file case runs");
+    assert_eq!(report.trials.len(), 2);
+    assert!(report
+        .trials
+        .iter()
+        .all(|t| t.case == "my-pipe" && t.error.is_none() && t.metrics.success));
+    assert_eq!(report.cells.len(), 2);
+    assert!(report
+        .cells
+        .iter()
+        .all(|c| c.case == "my-pipe" && c.task.is_none()));
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(table.contains("| my-pipe | planning | 1/1 |"), "{table}");
+    assert!(table.contains("| n/a |"), "no paper figures: {table}");
+    assert!(!table.contains("125 ± 11"), "{table}");
+    assert!(
+        table.contains("**my-pipe** (success: planning 1/1"),
+        "{table}"
+    );
+    assert!(table.contains("scenario files [\"my-pipe\"]"), "{table}");
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert!(
+        csv.lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("my-pipe,,planning,"),
+        "{csv}"
+    );
+    std::fs::remove_dir_all(&elsewhere).ok();
+}
