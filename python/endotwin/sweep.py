@@ -27,7 +27,10 @@ from typing import Optional, Sequence
 from . import _endotwin
 
 
-def _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir):
+def _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir,
+             anatomies=0, anatomy_tissue=None, scenario_files=()):
+    if isinstance(scenario_files, (str, os.PathLike)):
+        scenario_files = [scenario_files]
     return dict(
         tasks=[int(t) for t in tasks],
         trials=int(trials),
@@ -37,6 +40,10 @@ def _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, 
         goal_advance_m=goal_advance_m,
         time_limit_s=time_limit_s,
         scenario_dir=None if scenario_dir is None else str(scenario_dir),
+        anatomies=int(anatomies),
+        anatomy_tissue=anatomy_tissue,
+        # Absolute: a worker resolves them itself (so each must see them at the same path).
+        scenario_files=[os.path.abspath(str(f)) for f in scenario_files],
     )
 
 
@@ -77,12 +84,19 @@ def sweep(
     goal_advance_m: Optional[float] = None,
     time_limit_s: Optional[float] = None,
     scenario_dir=None,
+    anatomies: int = 0,
+    anatomy_tissue: Optional[str] = None,
+    scenario_files: Sequence = (),
     address: Optional[str] = None,
     max_retries: int = 3,
     _crash_marker: Optional[str] = None,
 ) -> dict:
     """Runs the experiment (``endotwin experiment`` with the same options) as Ray tasks.
 
+    ``anatomies``: randomised colons of the benchmark (``--anatomies``; generated from ``seed``
+    on each worker, no files), ``anatomy_tissue``: their wall (``"rigid"`` or
+    ``"compliant"``, ``--anatomy-tissue``), ``scenario_files``: scenario files run as cases of
+    their own (``--scenario-file``; every worker must see them at the same absolute path).
     ``address``: a Ray cluster to join (``"auto"`` for the one ``ray start`` made on this
     machine, or ``"HOST:6379"``); without one, the Ray already initialised in this process
     is used, or a local one is started. Returns ``{"ran": [...], "skipped": [...],
@@ -92,7 +106,8 @@ def sweep(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    opts = _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir)
+    opts = _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir,
+                    anatomies, anatomy_tissue, scenario_files)
     labels = _endotwin.plan_trials(str(out), **opts)
     marker = _endotwin.trial_result_file()
     todo = [i for i, label in enumerate(labels) if not (out / "trials" / label / marker).is_file()]
@@ -118,7 +133,9 @@ def sweep(
 
 
 def run_local(out, tasks=(1, 2, 3), trials=8, methods=("planning", "no-planning"), seed=1, depth=None,
-              goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1) -> None:
+              goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1, anatomies=0,
+              anatomy_tissue=None, scenario_files=()) -> None:
     """The same experiment without Ray, in this process (``endotwin experiment``)."""
-    opts = _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir)
+    opts = _options(tasks, trials, methods, seed, depth, goal_advance_m, time_limit_s, scenario_dir,
+                    anatomies, anatomy_tissue, scenario_files)
     _endotwin.run_local(str(out), jobs=int(jobs), **opts)

@@ -276,6 +276,9 @@ fn experiment_options(
     time_limit_s: Option<f64>,
     scenario_dir: Option<PathBuf>,
     jobs: usize,
+    anatomies: usize,
+    anatomy_tissue: Option<&str>,
+    scenario_files: Vec<PathBuf>,
 ) -> PyResult<ExperimentOptions> {
     let controllers = methods
         .iter()
@@ -284,9 +287,21 @@ fn experiment_options(
                 .map_err(|e| PyValueError::new_err(format!("methods: {e:#}")))
         })
         .collect::<PyResult<Vec<_>>>()?;
+    let anatomy_tissue = match anatomy_tissue {
+        None => None,
+        Some("rigid") => Some(endotwin_sim::config::WallModel::Rigid),
+        Some("compliant") => Some(endotwin_sim::config::WallModel::Compliant),
+        Some(other) => {
+            return Err(PyValueError::new_err(format!(
+                "anatomy_tissue: `{other}` is not a wall model (rigid or compliant)"
+            )))
+        }
+    };
     Ok(ExperimentOptions {
         tasks,
-        anatomies: 0,
+        anatomies,
+        anatomy_tissue,
+        scenario_files,
         trials,
         jobs: jobs.max(1),
         controllers,
@@ -303,7 +318,7 @@ fn experiment_options(
 
 /// The labels of the planned trials (`task1-planning-0`, ...), in the experiment's order.
 #[pyfunction]
-#[pyo3(signature = (out, tasks, trials, methods, seed, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1))]
+#[pyo3(signature = (out, tasks, trials, methods, seed, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1, anatomies=0, anatomy_tissue=None, scenario_files=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn plan_trials(
     out: PathBuf,
@@ -316,6 +331,9 @@ fn plan_trials(
     time_limit_s: Option<f64>,
     scenario_dir: Option<PathBuf>,
     jobs: usize,
+    anatomies: usize,
+    anatomy_tissue: Option<&str>,
+    scenario_files: Vec<PathBuf>,
 ) -> PyResult<Vec<String>> {
     let opts = experiment_options(
         out,
@@ -328,6 +346,9 @@ fn plan_trials(
         time_limit_s,
         scenario_dir,
         jobs,
+        anatomies,
+        anatomy_tissue,
+        scenario_files,
     )?;
     Ok(experiment::plan(&opts)
         .map_err(value_err)?
@@ -339,7 +360,7 @@ fn plan_trials(
 /// Runs planned trial `index` into `out/trials/<label>/`; returns the label and whether it
 /// reached the goal.
 #[pyfunction]
-#[pyo3(signature = (out, tasks, trials, methods, seed, index, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1))]
+#[pyo3(signature = (out, tasks, trials, methods, seed, index, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1, anatomies=0, anatomy_tissue=None, scenario_files=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn run_trial(
     out: PathBuf,
@@ -353,6 +374,9 @@ fn run_trial(
     time_limit_s: Option<f64>,
     scenario_dir: Option<PathBuf>,
     jobs: usize,
+    anatomies: usize,
+    anatomy_tissue: Option<&str>,
+    scenario_files: Vec<PathBuf>,
 ) -> PyResult<(String, bool)> {
     let opts = experiment_options(
         out,
@@ -365,6 +389,9 @@ fn run_trial(
         time_limit_s,
         scenario_dir,
         jobs,
+        anatomies,
+        anatomy_tissue,
+        scenario_files,
     )?;
     let r = experiment::run_planned_trial(&opts, index).map_err(value_err)?;
     Ok((
@@ -376,7 +403,7 @@ fn run_trial(
 /// Gathers the finished trials into table.md, results.csv, results.json and fig7.png;
 /// returns results.csv's text.
 #[pyfunction]
-#[pyo3(signature = (out, tasks, trials, methods, seed, wall_time_s, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1))]
+#[pyo3(signature = (out, tasks, trials, methods, seed, wall_time_s, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1, anatomies=0, anatomy_tissue=None, scenario_files=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn gather(
     out: PathBuf,
@@ -390,6 +417,9 @@ fn gather(
     time_limit_s: Option<f64>,
     scenario_dir: Option<PathBuf>,
     jobs: usize,
+    anatomies: usize,
+    anatomy_tissue: Option<&str>,
+    scenario_files: Vec<PathBuf>,
 ) -> PyResult<String> {
     let opts = experiment_options(
         out,
@@ -402,6 +432,9 @@ fn gather(
         time_limit_s,
         scenario_dir,
         jobs,
+        anatomies,
+        anatomy_tissue,
+        scenario_files,
     )?;
     let report = experiment::gather_finished(&opts, opts.jobs, wall_time_s).map_err(value_err)?;
     let mut csv = String::from(experiment::CSV_HEADER);
@@ -415,7 +448,7 @@ fn gather(
 
 /// A whole local experiment in this process (`endotwin experiment` with `jobs` threads).
 #[pyfunction]
-#[pyo3(signature = (out, tasks, trials, methods, seed, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1))]
+#[pyo3(signature = (out, tasks, trials, methods, seed, depth=None, goal_advance_m=None, time_limit_s=None, scenario_dir=None, jobs=1, anatomies=0, anatomy_tissue=None, scenario_files=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn run_local(
     out: PathBuf,
@@ -428,6 +461,9 @@ fn run_local(
     time_limit_s: Option<f64>,
     scenario_dir: Option<PathBuf>,
     jobs: usize,
+    anatomies: usize,
+    anatomy_tissue: Option<&str>,
+    scenario_files: Vec<PathBuf>,
 ) -> PyResult<()> {
     let opts = experiment_options(
         out,
@@ -440,6 +476,9 @@ fn run_local(
         time_limit_s,
         scenario_dir,
         jobs,
+        anatomies,
+        anatomy_tissue,
+        scenario_files,
     )?;
     experiment::run(&opts).map_err(value_err)?;
     Ok(())

@@ -1,6 +1,7 @@
 import csv
 import io
 import json
+from pathlib import Path
 
 import pytest
 
@@ -56,6 +57,25 @@ def test_sweep_on_ray_matches_a_local_run_resumes_and_survives_a_dead_worker(ray
     assert _csv_without_wall_clock((remote / "results.csv").read_text()) == _csv_without_wall_clock(a)
 
 
+def test_a_sweep_of_anatomies_and_scenario_files_matches_a_local_run(ray_local, tmp_path):
+    # The benchmark's cases on Ray: a randomised anatomy on the living colon (generated on the
+    # worker from the seed) and a scenario file of the user's own (a copy of Task 1's).
+    pipe = tmp_path / "my-pipe.toml"
+    pipe.write_text((Path(__file__).resolve().parents[2] / "scenarios" / "task1.toml").read_text())
+    kw = dict(tasks=[], trials=1, methods=["planning"], seed=3, goal_advance_m=0.003, time_limit_s=2.0,
+              anatomies=1, anatomy_tissue="compliant", scenario_files=[pipe])
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    run_local(local, jobs=1, **kw)
+    res = endotwin.sweep(remote, **kw)
+    assert sorted(res["ran"]) == ["anatomy00-planning-0", "my-pipe-planning-0"]
+    a, b = (local / "results.csv").read_text(), (remote / "results.csv").read_text()
+    assert _csv_without_wall_clock(a) == _csv_without_wall_clock(b)
+    rows = {r["case"]: r for r in csv.DictReader(io.StringIO(a))}
+    assert set(rows) == {"anatomy00", "my-pipe"} and rows["my-pipe"]["task"] == ""
+    ja = json.loads((local / "results.json").read_text())
+    assert [t["tissue_model"] for t in ja["trials"] if t["case"] == "anatomy00"] == ["compliant"]
+
+
 def test_bad_sweep_options_are_errors(tmp_path):
     with pytest.raises(ValueError, match="task 7"):
         endotwin._endotwin.plan_trials(str(tmp_path), tasks=[7], trials=1, methods=["planning"], seed=1)
@@ -63,3 +83,9 @@ def test_bad_sweep_options_are_errors(tmp_path):
         endotwin._endotwin.plan_trials(str(tmp_path), tasks=[1], trials=1, methods=["fastest"], seed=1)
     with pytest.raises(ValueError, match="not finished"):
         endotwin._endotwin.gather(str(tmp_path), tasks=[1], trials=1, methods=["planning"], seed=1, wall_time_s=0.0)
+    with pytest.raises(ValueError, match="anatomy_tissue"):
+        endotwin._endotwin.plan_trials(str(tmp_path), tasks=[], trials=1, methods=["planning"], seed=1,
+                                       anatomies=1, anatomy_tissue="jelly")
+    with pytest.raises(ValueError, match="no-such.toml"):
+        endotwin._endotwin.plan_trials(str(tmp_path), tasks=[], trials=1, methods=["planning"], seed=1,
+                                       scenario_files=[str(tmp_path / "no-such.toml")])
