@@ -9,7 +9,7 @@ use serde::{Serialize, Serializer};
 
 /// The trace's columns (CSV, one row per control step). Deterministic: no wall-clock field.
 /// The field names of [`TraceRow`], in order.
-pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m,tissue_force_total_n,wall_displacement_max_m,loops,turning_rad,reduction,reductions,contact_behind_tip_m";
+pub const TRACE_HEADER: &str = "t_ns,seq,q1_rad,q2_rad,q3_m,qd1_rad_s,qd2_rad_s,qd3_m_s,cmd1_rad_s,cmd2_rad_s,cmd3_m_s,supervised,law,roi_found,y_u_px,y_v_px,e_u_px,e_v_px,insertion_scale,mpc_cost,mpc_iterations,fallback,energy_fbg_j,energy_predicted_j,shape_flow_error,tip_x_m,tip_y_m,tip_z_m,insertion_m,progress_m,bending_j,torsion_j,max_contact_n,max_penetration_m,supervisor_mode,detections,true_q1_rad,true_q2_rad,true_q3_m,tissue_force_total_n,wall_displacement_max_m,loops,turning_rad,reduction,reductions,contact_behind_tip_m,held_tip";
 
 /// A number as `Display` writes it (`0.15`, `0`, `0.0000000012`, `NaN`).
 fn num<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
@@ -178,6 +178,9 @@ pub struct TraceRow {
     /// without contact; `ScopeTruth::strongest_contact_behind_tip_m`).
     #[serde(serialize_with = "opt")]
     pub contact_behind_tip_m: Option<f64>,
+    /// The held-tip guard: 1 while it holds the deflection, 0 while not (empty when off).
+    #[serde(serialize_with = "opt")]
+    pub held_tip: Option<f64>,
 }
 
 /// The columns of [`TRACE_HEADER`] a robot knows too (the loop's reading and command and the
@@ -226,6 +229,7 @@ pub fn loop_record(r: &crate::runner::StepRecord<'_>) -> TraceRow {
             .join(" "),
         reduction: t.reduction.map(|r| r.phase.name()).unwrap_or_default(),
         reductions: t.reduction.map(|r| r.count as f64),
+        held_tip: t.held_tip.map(|h| if h { 1.0 } else { 0.0 }),
         ..TraceRow::default()
     }
 }

@@ -26,6 +26,8 @@
 //! * [`fbg`]: FBG proprioception: wavelengths to curvature, torsion, 3-D shape and energy.
 //! * [`reduction`]: loop reduction (beyond the paper, opt-in): withdraw the shaft when the
 //!   FBG follow-the-leader detector sees it loop, with the image servo keeping the lumen.
+//! * [`held_tip`]: the held-tip guard (beyond the paper, opt-in): no deeper deflection while
+//!   the FBG shows the bending section held straight by the wall.
 //! * [`supervisor`]: the safety supervisor between the devices and the navigator: input
 //!   screening (non-finite values, dropped, frozen, black or saturated frames, FBG bursts,
 //!   encoder glitches) and the defined response to each fault and limit.
@@ -35,6 +37,7 @@
 pub mod adaptive;
 pub mod depth;
 pub mod fbg;
+pub mod held_tip;
 pub mod laws;
 pub mod loops;
 pub mod mpc;

@@ -28,6 +28,11 @@
 //! centred) and q3dot = -`reduction.withdraw_speed_m_s` replaces its insertion (the one case
 //! where qdot_3 < 0 leaves the navigator). A lost lumen or a fault still stops every axis.
 //!
+//! With `held_tip.enabled` (beyond the paper; off by default) the held-tip guard
+//! ([`crate::held_tip`]) compares the FBG curvature of the active section with the tendon
+//! drive's calibration after step 5: while the tip does not follow, a deflection command that
+//! would increase |q1| or |q2| is zeroed.
+//!
 //! ## Units
 //!
 //! y, y_d and e are reported in camera pixels (`Telemetry::e_px`); internally the servo works
@@ -166,6 +171,9 @@ pub struct NavigatorState {
     /// The loop-reduction supervisor (idle unless `reduction.enabled`).
     #[serde(default)]
     pub reduction: LoopReduction,
+    /// The held-tip guard (idle unless `held_tip.enabled`).
+    #[serde(default)]
+    pub held_tip: crate::held_tip::HeldTipGuard,
 }
 
 /// Where the exploration of the adaptive laws stands (plain data, part of the state).
@@ -382,6 +390,9 @@ pub struct Telemetry {
     pub clamped: bool,
     /// The loop-reduction supervisor after this step (`None` unless `reduction.enabled`).
     pub reduction: Option<ReductionTelemetry>,
+    /// Whether the held-tip guard held the deflection this step (`None` unless
+    /// `held_tip.enabled`).
+    pub held_tip: Option<bool>,
 }
 
 impl Telemetry {
@@ -697,6 +708,7 @@ impl Navigator {
         };
         let mut u = self.law(&mut net, &law_in, &mut tel);
         self.state.image_net = Some(net);
+        self.held_tip(shape, &inp, &mut u, &mut tel);
         // The loop reduction's withdrawal replaces the law's insertion (not a stop's zero).
         let withdrawing = match withdraw_u3 {
             Some(u3) if tel.law != Law::Stop => {
@@ -892,6 +904,28 @@ impl Navigator {
                 ));
             }
         }
+    }
+
+    /// The held-tip guard (beyond the paper; opt-in, [`crate::held_tip`]): while the FBG shows
+    /// the active section not following the deflection motors, no deflection command deepens
+    /// |q1| or |q2|.
+    fn held_tip(
+        &mut self,
+        shape: Option<&ShapeEstimate>,
+        inp: &StepInputs,
+        u: &mut [f64; 3],
+        tel: &mut Telemetry,
+    ) {
+        let p = &self.params.held_tip;
+        if !p.enabled || !inp.q_ok {
+            return;
+        }
+        let q = [inp.q[0], inp.q[1]];
+        let held = self.state.held_tip.update(p, q, shape, inp.stamp.seconds());
+        if held {
+            crate::held_tip::hold_deflection(q, u);
+        }
+        tel.held_tip = Some(held);
     }
 
     /// The loop-reduction supervisor (beyond the paper; opt-in, [`crate::reduction`]): while it

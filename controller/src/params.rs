@@ -334,6 +334,9 @@ pub struct NavigatorParams {
     /// Loop reduction (beyond the paper; off by default): withdraw the shaft when the FBG
     /// follow-the-leader detector sees it loop ([`crate::reduction`]).
     pub reduction: crate::reduction::ReductionParams,
+    /// The held-tip guard (beyond the paper; off by default): no deeper deflection while the
+    /// FBG shows the bending section not following its tendons ([`crate::held_tip`]).
+    pub held_tip: crate::held_tip::HeldTipParams,
 }
 
 impl Default for NavigatorParams {
@@ -378,6 +381,7 @@ impl Default for NavigatorParams {
             mpc: crate::mpc::MpcParams::default(),
             roi: crate::roi::RoiParams::default(),
             reduction: crate::reduction::ReductionParams::default(),
+            held_tip: crate::held_tip::HeldTipParams::default(),
         }
     }
 }
@@ -537,6 +541,7 @@ impl NavigatorParams {
             return Err("controller.insertion: need 0 <= centred_error < stop_error".into());
         }
         self.reduction.validate()?;
+        self.held_tip.validate()?;
         self.roi.validate()
     }
 }
