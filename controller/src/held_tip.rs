@@ -11,7 +11,8 @@
 //! deflection. The guard compares the FBG-sensed curvature of the active section with the
 //! calibrated curvature of the motor position and, once the tip has lagged for `confirm_s`,
 //! zeroes each deflection command that would increase |q_i| (easing off stays allowed), until
-//! the tip follows again. Insertion is left to the law.
+//! the tip follows again. Insertion is left to the law. The navigator does not run it during
+//! an exploration of the image Jacobian (the dither is the identification's excitation).
 
 use serde::{Deserialize, Serialize};
 

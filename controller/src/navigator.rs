@@ -31,7 +31,8 @@
 //! With `held_tip.enabled` (beyond the paper; off by default) the held-tip guard
 //! ([`crate::held_tip`]) compares the FBG curvature of the active section with the tendon
 //! drive's calibration after step 5: while the tip does not follow, a deflection command that
-//! would increase |q1| or |q2| is zeroed.
+//! would increase |q1| or |q2| is zeroed (never during an exploration: its dither is the
+//! identification's excitation).
 //!
 //! ## Units
 //!
@@ -920,6 +921,15 @@ impl Navigator {
         if !p.enabled || !inp.q_ok {
             return;
         }
+        if self.state.explore.active {
+            // The exploration's dither is the identification's excitation: holding the half of
+            // it that deepens the deflection biases the learned Jacobian. With the guard on
+            // through the exploration, the benchmark's MPCs lost their anal-canal stops but
+            // stopped more often in the sigmoid (docs/benchmark.md, seventeenth session).
+            self.state.held_tip = Default::default();
+            tel.held_tip = Some(false);
+            return;
+        }
         let q = [inp.q[0], inp.q[1]];
         let held = self.state.held_tip.update(p, q, shape, inp.stamp.seconds());
         if held {
@@ -1653,6 +1663,64 @@ mod tests {
         // The lumen sits right of centre: the servo keeps steering q2 as without the reduction.
         assert!(v[1] < 0.0, "{v:?}");
         assert!(on[..k].iter().all(|(v, _, _)| v[2] >= 0.0));
+    }
+
+    /// With the held-tip guard on, a tip whose FBG shows no bend while q2 is deep is not bent
+    /// further (the servo wants more of q2); off, or while exploring, the command is the law's.
+    #[test]
+    fn held_tip_guard_stops_deepening_a_deflection_the_tip_does_not_follow() {
+        let straight = ShapeEstimate {
+            stamp: Stamp::default(),
+            s_m: vec![0.0, 0.5, 0.9, 1.0],
+            kappa: vec![[0.0, 0.0]; 4],
+            tau: vec![0.0; 4],
+            points_m: vec![[0.0; 3]; 4],
+            active_start: 2,
+            energy: Default::default(),
+            degraded: false,
+        };
+        let run = |enabled: bool, initial_jacobian| {
+            let mut p = params();
+            p.held_tip.enabled = enabled;
+            p.held_tip.curvature_per_rad = 16.7;
+            if let Some(j) = initial_jacobian {
+                p.initial_jacobian = j;
+            }
+            let mut nav = Navigator::new(p, limits(), Box::new(Blob(40, 32))).unwrap();
+            (0..30u64)
+                .map(|k| {
+                    let t = k * 33_333_333;
+                    let motors = MotorState::at_rest(Stamp::new(t, k), [0.0, -0.8, 0.4]);
+                    let obs = FeatureObservation {
+                        stamp: Stamp::new(t, k),
+                        p_px: Some([40.0, 32.0]),
+                        width: 64,
+                        height: 64,
+                    };
+                    let s = nav.step_feature(Stamp::new(t, k), &motors, Some(obs), Some(&straight));
+                    (s.command.velocity, s.telemetry.law, s.telemetry.held_tip)
+                })
+                .collect::<Vec<_>>()
+        };
+        let off = run(false, None);
+        assert!(off.iter().all(|(_, _, h)| h.is_none()));
+        assert!(off[29].0[1] < 0.0, "the servo deepens q2: {:?}", off[29].0);
+        let on = run(true, None);
+        // Held once the lag has lasted 0.3 s (step 9 at 30 Hz), then q2 stays where it is.
+        assert_eq!(on[5].2, Some(false));
+        assert!(on[12..]
+            .iter()
+            .all(|(v, _, h)| *h == Some(true) && v[1] == 0.0));
+        // Insertion is the law's (its MPC warm start differs by the held q2 only).
+        assert!((on[29].0[2] - off[29].0[2]).abs() < 1e-6 * off[29].0[2].abs().max(1e-3));
+        // Exploring (no prior Jacobian): the dither is left whole.
+        let exploring = run(true, Some(None));
+        let explore_steps: Vec<_> = exploring
+            .iter()
+            .filter(|(_, law, _)| *law == Law::Explore)
+            .collect();
+        assert!(!explore_steps.is_empty());
+        assert!(explore_steps.iter().all(|(_, _, h)| *h == Some(false)));
     }
 
     #[test]
