@@ -1372,6 +1372,23 @@ pub fn csv_row(r: &TrialResult) -> String {
     cols.join(",")
 }
 
+/// Makes a scenario's relative paths (the mesh phantom's files, the depth model) absolute,
+/// resolved as a run of its file would resolve them from `base` (the file's folder), so that
+/// it runs with the experiment's scenario folder as its base.
+fn resolve_paths(s: &mut Scenario, base: &Path) {
+    let abs = |p: PathBuf| std::path::absolute(&p).unwrap_or(p);
+    if let endotwin_sim::config::PhantomConfig::Mesh {
+        path, centreline, ..
+    } = &mut s.twin.phantom
+    {
+        *path = abs(base.join(&*path));
+        if let Some(c) = centreline {
+            *c = abs(base.join(&*c));
+        }
+    }
+    s.depth.model = abs(crate::depth_eval::resolve(&s.depth.model, base));
+}
+
 /// The case name of a scenario file: its stem (`ct-colon.toml` -> `ct-colon`).
 pub fn file_case_label(path: &Path) -> Option<String> {
     path.file_stem()
@@ -1452,7 +1469,7 @@ pub fn plan(opts: &ExperimentOptions) -> Result<Vec<TrialSpec>> {
             ),
             Case::File { path, .. } => {
                 let mut s = Scenario::load(path)?;
-                s.resolve_paths(&Scenario::base_dir(path));
+                resolve_paths(&mut s, &Scenario::base_dir(path));
                 (s, None, None)
             }
         };

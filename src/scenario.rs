@@ -437,23 +437,6 @@ impl Scenario {
             .unwrap_or_else(|| PathBuf::from("."))
     }
 
-    /// Makes the scenario's relative paths (the mesh phantom's files, the depth model) absolute,
-    /// resolved as a run of the file would resolve them from `base` (its folder), so that it
-    /// can run with another folder as its base (an experiment's scenario-file cases).
-    pub fn resolve_paths(&mut self, base: &Path) {
-        let abs = |p: PathBuf| std::path::absolute(&p).unwrap_or(p);
-        if let PhantomConfig::Mesh {
-            path, centreline, ..
-        } = &mut self.twin.phantom
-        {
-            *path = abs(base.join(&*path));
-            if let Some(c) = centreline {
-                *c = abs(base.join(&*c));
-            }
-        }
-        self.depth.model = abs(crate::depth_eval::resolve(&self.depth.model, base));
-    }
-
     /// Semantic checks: returns the failing field and the reason.
     fn check(&self, file: &Path) -> Result<(), (String, String)> {
         let f = |field: &str, msg: String| Err((field.to_string(), msg));
