@@ -99,12 +99,12 @@ pub struct HeldTipGuard {
 /// The mean |kappa| of a shape's active section, in 1/m (None without active nodes).
 pub fn active_curvature(shape: &ShapeEstimate) -> Option<f64> {
     let k = shape.kappa.get(shape.active_start..)?;
-    let finite: Vec<f64> = k
+    let (sum, n) = k
         .iter()
         .map(|v| v[0].hypot(v[1]))
         .filter(|v| v.is_finite())
-        .collect();
-    (!finite.is_empty()).then(|| finite.iter().sum::<f64>() / finite.len() as f64)
+        .fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
 }
 
 impl HeldTipGuard {
